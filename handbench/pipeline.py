@@ -35,6 +35,7 @@ Around that (:func:`prepare_store`):
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import hashlib
 import json
@@ -57,6 +58,7 @@ from handbench.datasets.base import CorpusSpec, FrameRecord
 from handbench.errors import HandbenchError, InputFormatError
 from handbench.preprocess.crop import (
     CENTER_SOURCES,
+    FAST_CROP_DTYPES,
     center_from_bbox,
     center_from_joints,
     center_of_mass,
@@ -275,7 +277,7 @@ def prepare_frame(
     """Preprocess one depth frame (also for live frames of your own camera).
 
     Args:
-        depth_mm: (H, W) depth in mm, 0 = no data (unsigned integer maps take the fast crop).
+        depth_mm: (H, W) depth in mm, 0 = no data (uint16 and uint8 maps take the fast crop).
         camera: its intrinsics.
         config: the preprocessing configuration.
         rng: the frame's generator (see :func:`frame_rng`).
@@ -342,7 +344,7 @@ def crop_and_sample(
         center_mm=center_mm,
         cube_mm=cube,
     )
-    if np.asarray(depth_mm).dtype.kind == "u":
+    if np.asarray(depth_mm).dtype in FAST_CROP_DTYPES:
         # The fast path: find the cube's pixels, back-project only the sampled ones.
         crop = crop_pixels(depth_mm, camera, ref, cube, config.depth_range_mm)
         num_cropped = len(crop)
@@ -353,7 +355,7 @@ def crop_and_sample(
         else:
             all_points = crop.points()
             sampled = all_points[sample_indices(all_points, config.num_points, rng, "fps")]
-    else:  # float or signed depth maps (e.g. a live camera's): the reference crop
+    else:  # float, signed or 32-bit depth maps (e.g. a live camera's): the reference crop
         cropped = crop_cube(depth_mm, camera, ref, cube, config.depth_range_mm)
         num_cropped = len(cropped)
         _check_count(num_cropped, cube, ref, config)
@@ -403,9 +405,30 @@ _AFTER_WRITE_HOOK: Callable[[int], None] | None = None
 
 
 def _init_worker(job: _Job) -> None:
+    import cv2
+
     global _WORKER_JOB, _WORKER_ARRAYS
     _WORKER_JOB = job
     _WORKER_ARRAYS = _open_arrays(job.store)
+    cv2.setNumThreads(1)  # see _opencv_single_threaded
+
+
+@contextlib.contextmanager
+def _opencv_single_threaded():
+    """One OpenCV thread while frames are prepared in this process, then the caller's setting.
+
+    The crop's OpenCV kernels run on windows of ~10^5 pixels, for which OpenCV's thread pool
+    costs more than it gains (measured on 640x480 frames: 300 us per crop and 460 us of CPU
+    with the pool, 230 us of both on one thread), and it would take the other worker's core.
+    """
+    import cv2
+
+    before = cv2.getNumThreads()
+    cv2.setNumThreads(1)
+    try:
+        yield
+    finally:
+        cv2.setNumThreads(before)
 
 
 def _open_arrays(store: str) -> dict:
@@ -945,10 +968,11 @@ def _run_chunks(job, group, records, centers, todo, chunk, workers, progress, to
     try:
         if workers == 1 or len(todo) <= 1:
             arrays = _open_arrays(job.store)
-            for c in todo:
-                finish(_process_chunk(job, *task(c), arrays=arrays))
-                if errors:
-                    break
+            with _opencv_single_threaded():
+                for c in todo:
+                    finish(_process_chunk(job, *task(c), arrays=arrays))
+                    if errors:
+                        break
         else:
             pool = ProcessPoolExecutor(
                 min(workers, len(todo)),

@@ -168,10 +168,17 @@ def test_fast_crop_input_checks_and_saturation():
     cam = CAMERAS["bighand"]
     depth = np.full((cam.height, cam.width), 65535, np.uint16)  # saturated everywhere
     assert len(crop_pixels(depth, cam, np.array([0.0, 0.0, 65000.0]), 2000.0, (1.0, 70000.0))) == 0
-    with pytest.raises(TypeError, match="unsigned integer"):
+    with pytest.raises(TypeError, match="uint8 or uint16"):
         crop_pixels(depth.astype(np.float32), cam, np.array([0, 0, 500.0]), 200.0, (1.0, 900.0))
     with pytest.raises(ValueError, match="image size"):
         crop_pixels(depth[:10], cam, np.array([0, 0, 500.0]), 200.0, (1.0, 900.0))
+    # uint8 depths (a close-range sensor) take the same fast path as uint16.
+    near = np.random.default_rng(0).integers(0, 256, (cam.height, cam.width)).astype(np.uint8)
+    centre = np.array([5.0, -3.0, 150.0])
+    fast = crop_pixels(near, cam, centre, 120.0, (1.0, 300.0))
+    ref = crop_cube(near, cam, centre, 120.0, (1.0, 300.0))
+    assert len(fast) == len(ref) > 0
+    np.testing.assert_allclose(fast.points(), ref, atol=1e-9)
 
 
 def test_bbox_centre_finds_the_hand_when_it_covers_less_than_half_its_box(tmp_path):

@@ -27,6 +27,9 @@ import numpy as np
 
 from handbench.core.camera import Intrinsics, depth_to_points, uvd_to_xyz
 
+#: Depth types :func:`crop_pixels` takes (OpenCV's; others go through :func:`crop_cube`).
+FAST_CROP_DTYPES = (np.dtype(np.uint8), np.dtype(np.uint16))
+
 #: The centre sources, in the order of their integer codes in a prepared store.
 CENTER_SOURCES: tuple[str, ...] = ("gt", "file", "bbox", "com")
 
@@ -131,35 +134,34 @@ def crop_cube(
 
 
 class HandCrop:
-    """The pixels of a crop, as indices into the image window (nothing back-projected yet).
+    """The pixels of a crop, as coordinates in the image window (nothing back-projected yet).
 
     Built by :func:`crop_pixels`. The pipeline asks for the count, the centroid (computed from
-    per-row and per-column depth sums, without building the points) and the back-projection of
-    the sampled pixels only.
+    image moments, without building the points) and the back-projection of the sampled pixels
+    only.
 
     Attributes:
         window: (h, w) view of the depth map (rows ``v0 ..``, columns ``u0 ..``).
         u0, v0: the window's top-left pixel.
-        flat: (P,) int64 row-major indices of the cropped pixels in the window.
+        uv: (P, 2) int32 ``(column, row)`` of the cropped pixels in the window, row-major order.
         camera: the intrinsics.
     """
 
-    __slots__ = ("_centroid", "camera", "flat", "u0", "v0", "window")
+    __slots__ = ("_centroid", "camera", "u0", "uv", "v0", "window")
 
-    def __init__(self, window, u0: int, v0: int, flat: np.ndarray, camera: Intrinsics, centroid):
-        self.window, self.u0, self.v0, self.flat = window, u0, v0, flat
+    def __init__(self, window, u0: int, v0: int, uv: np.ndarray, camera: Intrinsics, centroid):
+        self.window, self.u0, self.v0, self.uv = window, u0, v0, uv
         self.camera, self._centroid = camera, centroid
 
     def __len__(self) -> int:
-        return int(self.flat.size)
+        return len(self.uv)
 
     def pixels(self, indices: np.ndarray | None = None):
         """``(u, v, d)`` of all cropped pixels, or of ``indices`` into them: int64, int64,
         float64 mm."""
-        flat = self.flat if indices is None else self.flat[indices]
-        dv, du = np.divmod(flat, self.window.shape[1])
-        d = self.window[dv, du].astype(np.float64)
-        return du + self.u0, dv + self.v0, d
+        uv = self.uv if indices is None else self.uv[indices]
+        du, dv = uv[:, 0].astype(np.int64), uv[:, 1].astype(np.int64)
+        return du + self.u0, dv + self.v0, self.window[dv, du].astype(np.float64)
 
     def points(self, indices: np.ndarray | None = None) -> np.ndarray:
         """(P, 3) or (len(indices), 3) float64 points in camera mm.
@@ -167,8 +169,8 @@ class HandCrop:
         The back-projection of :func:`handbench.core.camera.uvd_to_xyz`,
         ``x = (u - cx) d / fx``, with ``(u - cx) / fx`` taken from a per-camera table.
         """
-        flat = self.flat if indices is None else self.flat[indices]
-        dv, du = np.divmod(flat, self.window.shape[1])
+        uv = self.uv if indices is None else self.uv[indices]
+        du, dv = uv[:, 0], uv[:, 1]
         d = self.window[dv, du].astype(np.float64)
         t = _slopes(self.camera)
         return np.stack([t.k_u[du + self.u0] * d, t.k_v[dv + self.v0] * d, d], axis=-1)
@@ -250,16 +252,18 @@ def crop_pixels(
     points, tested); the pipeline uses this one and back-projects only the sampled pixels.
 
     Args:
-        depth_mm: (H, W) depth in mm (unsigned integer, typically uint16), 0 = no data; its
-            largest value (65535 for uint16, a saturated reading) is never kept.
+        depth_mm: (H, W) depth in mm (uint16, or uint8: :data:`FAST_CROP_DTYPES`), 0 = no
+            data; its largest value (65535 for uint16, a saturated reading) is never kept.
         cam, center_mm, cube_mm, depth_range_mm: as for :func:`crop_cube`.
 
     Returns:
         A :class:`HandCrop` (P may be 0).
     """
+    import cv2
+
     depth_mm = np.asarray(depth_mm)
-    if depth_mm.dtype.kind != "u":
-        raise TypeError(f"crop_pixels needs unsigned integer depths (mm), got {depth_mm.dtype}")
+    if depth_mm.dtype not in FAST_CROP_DTYPES:
+        raise TypeError(f"crop_pixels needs uint8 or uint16 depths (mm), got {depth_mm.dtype}")
     if depth_mm.shape != (cam.height, cam.width):
         raise ValueError(f"depth map {depth_mm.shape} does not match the camera's image size")
     u0, u1, v0, v1 = cube_pixel_box(center_mm, cube_mm, cam, depth_range_mm)
@@ -287,19 +291,28 @@ def crop_pixels(
         bounds.append((lo, hi))
     (lo_u, hi_u), (lo_v, hi_v) = bounds
     window = depth_mm[v0:v1, u0:u1]
-    mask = (window >= np.maximum(lo_v[:, None], lo_u[None, :])) & (
-        window <= np.minimum(hi_v[:, None], hi_u[None, :])
+    uv, centroid = np.empty((0, 2), np.int32), np.full(3, np.nan)
+    if window.size == 0:
+        return HandCrop(window, u0, v0, uv, cam, centroid)
+    # OpenCV's kernels, one pass each over the window (NumPy's masks, flatnonzero and masked
+    # sums took twice the time).
+    mask = cv2.inRange(
+        window, np.maximum(lo_v[:, None], lo_u[None, :]), np.minimum(hi_v[:, None], hi_u[None, :])
     )
-    flat = np.flatnonzero(mask)
-    if flat.size:
-        # The centroid from per-column and per-row depth sums: x = k d summed over the crop.
-        masked = np.where(mask, window, 0)
-        col, row = masked.sum(axis=0), masked.sum(axis=1)
-        n = flat.size
-        centroid = np.array([col @ t.k_u[u0:u1] / n, row @ t.k_v[v0:v1] / n, float(col.sum()) / n])
-    else:
-        centroid = np.full(3, np.nan)
-    return HandCrop(window, u0, v0, flat, cam, centroid)
+    found = cv2.findNonZero(mask)  # (P, 1, 2) int32 (column, row) in row-major order, or None
+    if found is not None:
+        uv = found.reshape(-1, 2)
+        # The centroid from the depth-weighted image moments of the crop (exact sums in
+        # float64): x = (u - cx) d / fx is linear in the column, so the sum of x over the crop
+        # is (m10 + (u0 - cx) m00) / fx with m00 = sum d, m10 = sum u d (window columns).
+        m = cv2.moments(cv2.bitwise_and(window, window, mask=mask))
+        sums = [
+            (m["m10"] + (u0 - cam.cx) * m["m00"]) / cam.fx,
+            (m["m01"] + (v0 - cam.cy) * m["m00"]) / cam.fy,
+            m["m00"],
+        ]
+        centroid = np.array(sums) / len(uv)
+    return HandCrop(window, u0, v0, uv, cam, centroid)
 
 
 def _window_camera(cam: Intrinsics, u0: int, u1: int, v0: int, v1: int) -> Intrinsics:

@@ -123,11 +123,12 @@ def create_store(
     num_chunks = -(-num_frames // chunk_frames)
     group = _open_group(path, mode="w")
     dims = {"P": num_points, "J": num_joints}
-    # Measured on prepared points: blosc lz4 with bit-shuffle stores them in 86% of their size
-    # for ~0.05 ms of CPU per frame (zstd: 93% for ~0.12 ms). The small numeric arrays gain
-    # nothing from compression; the strings compress well.
+    # Measured on 256 prepared frames of points: blosc lz4 level 1 with bit-shuffle stores them
+    # in 87% of their size for 0.055 ms of CPU per frame written (level 5: 86%, 0.10 ms; zstd
+    # level 1: 87%, 0.10 ms; byte shuffle: 93%). The small numeric arrays gain nothing from
+    # compression; the strings compress well.
     text_codec = ZstdCodec(level=3)
-    codecs = {"points": BloscCodec(cname="lz4", clevel=5, shuffle="bitshuffle")}
+    codecs = {"points": BloscCodec(cname="lz4", clevel=1, shuffle="bitshuffle")}
     for name, (trailing, dtype, fill) in FRAME_ARRAYS.items():
         shape = (num_frames, *(dims.get(t, t) for t in trailing))
         kwargs = {}
