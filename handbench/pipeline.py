@@ -9,8 +9,8 @@ Around that (:func:`prepare_store`):
 
 - **Deterministic.** Frame k's random generator is seeded from ``(config.seed, k)``, so the
   store is the same array for array whatever the number of workers, the order chunks finish in,
-  the sharding or the interruptions; with ``$SOURCE_DATE_EPOCH`` set (its time stamps), two
-  runs of the same command write byte-identical stores.
+  the sharding or the interruptions, and two runs of the same command write byte-identical
+  stores (a store holds no time stamp; ``handbench info`` shows when its files were written).
 - **Resumable and atomic.** The store is created, *incomplete*, with its full frame list (under a
   temporary name, then renamed into place, so no half-created store is ever seen). Frames
   are processed in chunks of ``chunk_frames`` (the zarr chunk size; 256, or
@@ -44,6 +44,7 @@ import multiprocessing
 import os
 import shutil
 import sys
+import threading
 import time
 from collections.abc import Callable, Sequence
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
@@ -404,13 +405,32 @@ _WORKER_ARRAYS: dict | None = None
 _AFTER_WRITE_HOOK: Callable[[int], None] | None = None
 
 
-def _init_worker(job: _Job) -> None:
+#: How often a worker checks that the prepare that started it is still there (seconds).
+WATCH_PARENT_S = 0.5
+
+
+def _init_worker(job: _Job, parent_pid: int) -> None:
     import cv2
 
     global _WORKER_JOB, _WORKER_ARRAYS
     _WORKER_JOB = job
     _WORKER_ARRAYS = _open_arrays(job.store)
     cv2.setNumThreads(1)  # see _opencv_single_threaded
+    threading.Thread(target=_exit_without, args=(parent_pid, os.getppid()), daemon=True).start()
+
+
+def _exit_without(parent_pid: int, ppid: int) -> None:
+    """End this worker once the prepare that started it is gone (killed, even by SIGKILL).
+
+    A pool worker otherwise waits for its next task forever: it holds both ends of the task
+    queue's pipe, so it never sees end-of-file. Its parent process (the forkserver, which exits
+    with the prepare, or the prepare itself) changing is the sign; the chunk it was writing has
+    no done flag, so the rerun redoes it.
+    """
+    while True:
+        time.sleep(WATCH_PARENT_S)
+        if os.getppid() != ppid or not _alive(parent_pid):
+            os._exit(1)
 
 
 @contextlib.contextmanager
@@ -699,24 +719,7 @@ def _store_attrs(records, spec, config, inputs_hash) -> dict:
         "config_hash": config.hash(),
         "inputs_hash": inputs_hash,
         "center_source_names": list(CENTER_SOURCES),
-        "created_utc": _utc_now(),
     }
-
-
-def _utc_now() -> str:
-    """The time stamped into a store: now, or ``$SOURCE_DATE_EPOCH`` when it is set.
-
-    The timestamps are the only bytes of a store that depend on when it was made; fixing them
-    (the reproducible-builds convention) makes two runs of the same command byte-identical.
-    """
-    epoch = os.environ.get("SOURCE_DATE_EPOCH", "").strip()
-    try:
-        when = time.gmtime(int(epoch)) if epoch else time.gmtime()
-    except (ValueError, OverflowError, OSError):
-        raise HandbenchError(
-            f"SOURCE_DATE_EPOCH={epoch!r} is not a Unix time in seconds; unset it or fix it"
-        ) from None
-    return time.strftime("%Y-%m-%dT%H:%M:%SZ", when)
 
 
 def default_chunk_frames() -> int:
@@ -978,7 +981,7 @@ def _run_chunks(job, group, records, centers, todo, chunk, workers, progress, to
                 min(workers, len(todo)),
                 mp_context=_pool_context(),
                 initializer=_init_worker,
-                initargs=(job,),
+                initargs=(job, os.getpid()),
             )
             with pool:
                 pending = set()
@@ -1060,7 +1063,6 @@ def _finalize(out: Path, group) -> Path:
             "num_valid": int(valid.sum()),
             "num_skipped": len(skipped),
             "skipped": skipped,
-            "completed_utc": _utc_now(),
         }
     )
     return out

@@ -1,8 +1,7 @@
 """Determinism: the same command with the same seed writes the same bytes.
 
 Compared file by file, excluding nothing: ``handbench synth`` trees; ``handbench prepare``
-stores (one worker and two; with ``SOURCE_DATE_EPOCH`` set, since the store's two time stamps
-are the only bytes that depend on when it ran, which the no-epoch case pins down exactly);
+stores (one worker and two, and a run seconds later: a store holds no time stamp);
 trained model folders; prediction files; ``handbench evaluate --json`` output. Library-level
 versions: tests/test_synth_writers.py (any number of workers), tests/test_pipeline.py
 (workers, shards, resume: array for array), tests/test_training.py (same seed, same weights).
@@ -18,7 +17,7 @@ from click.testing import CliRunner
 
 from handbench.cli import cli
 
-EPOCH = {"SOURCE_DATE_EPOCH": "1700000000", "OMP_NUM_THREADS": "1"}
+ENV = {"OMP_NUM_THREADS": "1"}
 
 
 def run(*args, env=None) -> str:
@@ -56,7 +55,7 @@ def test_synth_same_seed_same_bytes_other_seed_other_images(raws):
     assert a["training/images/image_D00000001.png"] != c["training/images/image_D00000001.png"]
 
 
-def prepare(raw, out, *extra, env=EPOCH):
+def prepare(raw, out, *extra, env=ENV):
     return run("prepare", "hands2017", "--root", raw, "--out", out, "--points", 48, "-q",
                *extra, env=env)  # fmt: skip
 
@@ -80,38 +79,33 @@ def test_prepare_same_command_same_bytes(stores):
 
 def test_prepare_any_number_of_workers_same_bytes(raws, tmp_path):
     """Chunks of 8 frames, so two workers really split the 20 training frames."""
-    env = {**EPOCH, "HANDBENCH_CHUNK_FRAMES": "8"}
+    env = {**ENV, "HANDBENCH_CHUNK_FRAMES": "8"}
     prepare(raws / "a", tmp_path / "w1", "--split", "train", env=env)
     prepare(raws / "a", tmp_path / "w2", "--split", "train", "--workers", "2", env=env)
     assert_same_tree(tmp_path / "w1", tmp_path / "w2")
 
 
-def test_without_an_epoch_only_the_two_time_stamps_may_differ(raws, stores, tmp_path):
-    env = {"SOURCE_DATE_EPOCH": ""}
-    prepare(raws / "a", tmp_path / "now", "--split", "test", env=env)
-    a = tree_bytes(stores / "one/hands2017-test.zarr")
-    b = tree_bytes(tmp_path / "now")
-    assert a.keys() == b.keys()
-    assert [k for k in a if a[k] != b[k]] in ([], ["zarr.json"])
-    meta_a, meta_b = json.loads(a["zarr.json"]), json.loads(b["zarr.json"])
-    assert meta_a["attributes"]["created_utc"] == "2023-11-14T22:13:20Z"
-    for meta in (meta_a, meta_b):
-        del meta["attributes"]["created_utc"], meta["attributes"]["completed_utc"]
-    assert meta_a == meta_b
+def test_a_later_run_writes_the_same_bytes_and_info_shows_when(raws, stores, tmp_path):
+    import os
+    import time
+
+    first = stores / "one/hands2017-test.zarr"
+    time.sleep(max(0.0, 1.1 - (time.time() - (first / "zarr.json").stat().st_mtime)))
+    prepare(raws / "a", tmp_path / "later", "--split", "test")
+    assert_same_tree(first, tmp_path / "later")
+    # What the store no longer records, info reads from the file system.
+    summary = json.loads(run("info", tmp_path / "later", "--json"))
+    mtime = (tmp_path / "later/zarr.json").stat().st_mtime
+    assert summary["written_utc"] == time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime(mtime))
+    assert "last written " + summary["written_utc"] in run("info", tmp_path / "later")
+    assert os.path.getmtime(first / "zarr.json") < mtime
 
 
-@pytest.mark.parametrize(
-    "env, message",
-    [
-        ({"SOURCE_DATE_EPOCH": "yesterday"}, "SOURCE_DATE_EPOCH='yesterday' is not a Unix time"),
-        ({"HANDBENCH_CHUNK_FRAMES": "0"}, "HANDBENCH_CHUNK_FRAMES='0' must be a positive number"),
-    ],
-)
-def test_bad_environment_values_are_one_line(raws, tmp_path, monkeypatch, capsys, env, message):
+def test_a_bad_environment_value_is_one_line(raws, tmp_path, monkeypatch, capsys):
     from handbench.cli import main
 
-    for key, value in env.items():
-        monkeypatch.setenv(key, value)
+    monkeypatch.setenv("HANDBENCH_CHUNK_FRAMES", "0")
+    message = "HANDBENCH_CHUNK_FRAMES='0' must be a positive number"
     with pytest.raises(SystemExit) as exc:
         main(["prepare", "hands2017", "--root", str(raws / "a"), "--out", str(tmp_path / "x"),
               "--split", "test", "-q"])  # fmt: skip
@@ -133,11 +127,11 @@ def test_train_predict_evaluate_same_bytes(stores, tmp_path):
     outputs = []
     for k in range(2):
         model = tmp_path / f"model{k}"
-        run("train", "--data", train, "--out", model, *TRAIN, env=EPOCH)
+        run("train", "--data", train, "--out", model, *TRAIN, env=ENV)
         pred = tmp_path / f"run{k}" / "pred.txt"  # the same name: evaluate labels by it
         run("predict", "--model", model, "--data", test, "--out", pred, "--seed", 1, "-q",
-            env=EPOCH)  # fmt: skip
-        report = run("evaluate", "--pred", pred, "--gt", test, "--json", env=EPOCH)
+            env=ENV)  # fmt: skip
+        report = run("evaluate", "--pred", pred, "--gt", test, "--json", env=ENV)
         # The report names its input file, the one legitimate difference.
         report = report.replace(json.dumps(str(pred))[1:-1], "PRED")
         outputs.append((tree_bytes(model), pred.read_bytes(), report))

@@ -4,9 +4,9 @@ Everything runs the real console entry point in a subprocess on a synthetic HAND
 (``handbench synth``). A run is killed with SIGKILL at a chosen point (a small wrapper installs
 the kill, then calls :func:`handbench.cli.main` with the same arguments as the console script)
 or from outside while it works; rerunning the same command must finish, and the store must be
-the uninterrupted run's, array for array and (``SOURCE_DATE_EPOCH`` fixing its time stamps)
-byte for byte. The library-level versions of these tests (every kill point of the pipeline,
-shards, worker counts) are in tests/test_pipeline.py; see docs/reliability.md.
+the uninterrupted run's, array for array and byte for byte. The library-level versions of these
+tests (every kill point of the pipeline, shards, worker counts) are in tests/test_pipeline.py;
+see docs/reliability.md.
 """
 
 from __future__ import annotations
@@ -35,13 +35,13 @@ ARRAYS = ("frame_id", "subject", "points", "joints", "joints_mm", "rotation", "c
 ENV = {
     **os.environ,
     "HANDBENCH_CHUNK_FRAMES": str(CHUNK),
-    "SOURCE_DATE_EPOCH": "1700000000",
     "HANDBENCH_HOME": "/nonexistent-handbench-home",
     "OMP_NUM_THREADS": "1",  # tiny models: threads only contend for the CI machine's cores
 }
 
-#: Runs ``handbench ARGS`` in this process after arranging a SIGKILL at point MODE (N).
-KILLER = textwrap.dedent(
+#: Runs ``handbench ARGS`` in this process after arranging a SIGKILL at point MODE (N). Worker
+#: processes import the script as ``__mp_main__``, hence the guard.
+KILLER_BODY = textwrap.dedent(
     """
     import dataclasses, os, signal, sys, time
     mode, n, argv = sys.argv[1], int(sys.argv[2]), sys.argv[3:]
@@ -61,6 +61,9 @@ KILLER = textwrap.dedent(
                 time.sleep(0.01)  # holds the store's lock until the test says go on
             return real_load(path)
         h17.SPEC = dataclasses.replace(h17.SPEC, load_depth=load)
+    elif mode == "slow-workers":  # as "slow", in worker processes (an importable loader)
+        import slowload
+        h17.SPEC = dataclasses.replace(h17.SPEC, load_depth=slowload.load)
     elif mode == "create":  # the store made under its temporary name, not yet renamed
         real_create = st.create_store
         def create(*args, **kwargs):
@@ -83,6 +86,7 @@ KILLER = textwrap.dedent(
     main(argv)
     """
 )
+KILLER = 'if __name__ == "__main__":\n' + textwrap.indent(KILLER_BODY, "    ")
 
 
 def handbench(*args, env=ENV, check=True, timeout=120) -> subprocess.CompletedProcess:
@@ -211,6 +215,71 @@ def test_prepare_killed_from_outside_then_resumed(raw, reference, tmp_path):
             proc.kill()
             proc.wait()
         proc.stderr.close()
+    with pytest.raises(HandbenchError, match="incomplete"):
+        open_prepared(out)
+    handbench(*args)
+    assert_same_store(reference, out)
+
+
+#: A depth loader that worker processes can import: slow, and it records the worker's pid.
+SLOW_LOADER = textwrap.dedent(
+    """
+    import os, time
+    from pathlib import Path
+    from handbench.datasets import hands2017
+    def load(path):
+        Path(os.environ["PIDS"], str(os.getpid())).touch()
+        time.sleep(0.05)
+        return hands2017.load_depth(path)
+    """
+)
+
+
+def _running(pid: int) -> bool:
+    """Alive and not a zombie (an orphan's zombie may wait for a reaper that never comes)."""
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
+    except (FileNotFoundError, ProcessLookupError):
+        return False
+
+
+@pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="reads /proc")
+def test_killing_the_parent_of_two_workers_stops_them_and_the_rerun_finishes(
+    raw, reference, tmp_path
+):
+    out, pids = tmp_path / "parent.zarr", tmp_path / "pids"
+    pids.mkdir()
+    (tmp_path / "slowload.py").write_text(SLOW_LOADER)
+    (tmp_path / "killer.py").write_text(KILLER)
+    env = {**ENV, "PYTHONPATH": str(tmp_path), "PIDS": str(pids)}
+    args = prepare_args(raw, out, "--workers", 2)
+    proc = subprocess.Popen(
+        [sys.executable, str(tmp_path / "killer.py"), "slow-workers", "0", *map(str, args)],
+        env=env,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+    )
+    try:
+        deadline = time.monotonic() + 60
+        while not ((out / "done/c/0").exists() and len(list(pids.iterdir())) == 2):
+            assert proc.poll() is None, proc.stderr.read()
+            assert time.monotonic() < deadline
+            time.sleep(0.005)
+        proc.send_signal(signal.SIGKILL)
+        assert proc.wait(timeout=30) == -signal.SIGKILL
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+        proc.stderr.close()
+    workers = [int(p.name) for p in pids.iterdir()]
+    deadline = time.monotonic() + 20
+    while any(_running(pid) for pid in workers) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    left = [pid for pid in workers if _running(pid)]
+    for pid in left:
+        os.kill(pid, signal.SIGKILL)
+    assert left == [], "workers outlived their killed parent"
     with pytest.raises(HandbenchError, match="incomplete"):
         open_prepared(out)
     handbench(*args)

@@ -59,7 +59,6 @@ def build_store(path, *, chunk=4, skip=(3,), complete=True, num_frames=F):
         "config_hash": "0123456789abcdef",
         "inputs_hash": "fedcba9876543210",
         "center_source_names": list(CENTER_SOURCES),
-        "created_utc": "2024-01-01T00:00:00Z",
     }
     ids = [f"frame/images/image_D{k + 1:08d}.png" for k in range(num_frames)]
     group = st.create_store(

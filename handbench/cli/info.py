@@ -43,8 +43,7 @@ def format_summary(s: dict) -> str:
         f"joints     {s['num_joints']} ({'with' if s['has_joints'] else 'without'} ground truth)",
         f"config     {s['config_hash']}: {options}",
         f"centres    {sources}",
-        f"version    handbench {s['version']}, created {s['created_utc']}"
-        + (f", completed {s['completed_utc']}" if s["completed_utc"] else ""),
+        f"version    handbench {s['version']}, last written {s['written_utc']}",
         f"size       {_size(s['bytes'])} ({_size(s['bytes_per_frame'])} per frame)",
     ]
     if s["skipped"]:

@@ -30,13 +30,15 @@ Group attributes: ``handbench_store`` (format number), ``complete``, ``version``
 ``has_joints``, ``camera`` (intrinsics), ``norm_scale_mm``, ``config`` (the
 :class:`handbench.pipeline.PrepareConfig` as a dict), ``config_hash``, ``inputs_hash``,
 ``chunk_frames``, ``center_source_names``, and once complete ``num_valid``, ``skipped``
-(a list of ``{"frame_id", "reason"}``) and ``completed_utc``.
+(a list of ``{"frame_id", "reason"}``). No time stamps: the same command writes the same bytes
+(:func:`store_summary` reports the modification time of the store's ``zarr.json`` instead).
 """
 
 from __future__ import annotations
 
 import functools
 import json
+import time
 import warnings
 from collections.abc import Sequence
 from pathlib import Path
@@ -457,13 +459,18 @@ def _folder_bytes(path: Path) -> int:
     return total
 
 
+def _mtime_utc(path: Path) -> str:
+    return time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime(path.stat().st_mtime))
+
+
 def store_summary(path: str | Path) -> dict:
     """What a store holds, complete or not (``handbench info``), as a JSON-ready dict.
 
     Keys: ``path``, ``dataset``, ``split``, ``layout``, ``complete``, ``chunks_done``,
     ``chunks_total``, ``num_frames``, ``frames_written``, ``num_valid``, ``num_skipped``,
     ``num_points``, ``num_joints``, ``has_joints``, ``config``, ``config_hash``, ``version``,
-    ``created_utc``, ``completed_utc``, ``camera``, ``center_sources`` (source -> frames),
+    ``written_utc`` (when the store's attributes were last written: its completion, for a
+    complete store), ``camera``, ``center_sources`` (source -> frames),
     ``skipped`` (list of ``{"frame_id", "reason"}``), ``bytes`` and ``bytes_per_frame``.
     """
     store = open_prepared(path, allow_incomplete=True)
@@ -503,8 +510,7 @@ def store_summary(path: str | Path) -> dict:
         "config": store.config,
         "config_hash": store.config_hash,
         "version": store.version,
-        "created_utc": store.attrs.get("created_utc"),
-        "completed_utc": store.attrs.get("completed_utc"),
+        "written_utc": _mtime_utc(store.path / "zarr.json"),
         "camera": store.attrs.get("camera"),
         "center_sources": {str(s): int(n) for s, n in zip(sources, counts, strict=True)},
         "skipped": skipped,
