@@ -58,6 +58,7 @@ import numpy as np
 from handbench import __version__
 from handbench.core.atomic import atomic_write_text
 from handbench.errors import HandbenchError
+from handbench.estimators.base import set_torch_threads
 
 #: Version of the report folder's layout (``report.json`` key ``handbench_report``).
 REPORT_FORMAT = 1
@@ -71,8 +72,6 @@ MODEL_SUBDIR = "model"
 #: What a model folder kept by the benchmark was trained on (written before training starts,
 #: so that an interrupted run is resumed only on the same data).
 PROVENANCE_FILE = "benchmark_provenance.json"
-#: The three success-curve modes, one panel each of ``success_curves.png``.
-CURVE_MODES = ("max-frame", "mean-frame", "joint")
 CURVES_FILE = "success_curves.png"
 #: Points per frame at which inference is timed (the paper's Table 1).
 TIMING_POINTS = (256, 512, 1024, 2048)
@@ -267,8 +266,8 @@ def fit_or_load(
         model_dir.mkdir(parents=True, exist_ok=True)
         atomic_write_text(model_dir / PROVENANCE_FILE, dumps(provenance))
     t0 = time.perf_counter()
-    # Training reports its epochs with tqdm.write, which prints to stdout; progress belongs on
-    # stderr, so that stdout holds only the results.
+    # Progress belongs on stderr, so that stdout holds only the results: handbench's training
+    # writes its epoch lines there, and an estimator of someone else's that prints is kept to it.
     with contextlib.redirect_stdout(sys.stderr):
         est.fit(view, **kwargs)
     seconds = time.perf_counter() - t0
@@ -627,10 +626,7 @@ def run_benchmark(
         else default_report_dir(estimator, preset, test_store)
     )
     _check_out(out, model_dir)
-    if threads is not None and est.requires_torch:
-        import torch
-
-        torch.set_num_threads(int(threads))
+    set_torch_threads(est, threads)
 
     # --- fit ---------------------------------------------------------------------------------
     say(f"benchmark {label}: training on {len(train_store)} frames of {train_store.path}")
@@ -864,7 +860,7 @@ def _build_report(
 def _write_figures(staging, est, test_store, evaluation, report, points, frames, seed, say):
     """The three success curves (one figure, a panel per mode), per-joint bars and, where the
     estimator has one, the segmentation picture. Returns the file names written."""
-    from handbench.evaluation.plots import plot_per_joint_errors
+    from handbench.evaluation.plots import plot_per_joint_errors, plot_success_panels
 
     plot_success_panels([evaluation], staging / CURVES_FILE)
     plot_per_joint_errors([evaluation], staging / PER_JOINT_FILE)
@@ -887,41 +883,6 @@ def _write_figures(staging, est, test_store, evaluation, report, points, frames,
     report["segmentation"]["figure"] = SEGMENTATION_FILE
     names.append(SEGMENTATION_FILE)
     return names
-
-
-def plot_success_panels(results: list[dict], path) -> Path:
-    """The three success curves side by side (max-frame, mean-frame, joint), every method on each.
-
-    Args:
-        results: :func:`handbench.evaluation.report.evaluate_files` dicts.
-        path: PNG to write (atomically).
-    """
-    from handbench.evaluation.plots import _AXIS_LABELS, _colors, _figure, _save
-
-    fig = _figure(15.0, 4.4)
-    colors = _colors(len(results))
-    for k, mode in enumerate(CURVE_MODES):
-        ax = fig.add_subplot(1, len(CURVE_MODES), k + 1)
-        for result, color in zip(results, colors, strict=True):
-            thresholds = result.get("thresholds_mm", list(range(85)))
-            within = 100.0 * np.asarray(result["fraction_within"][mode])
-            label = f"{result.get('label', '')} ({result['mean_error_mm']:.2f} mm)"
-            ax.plot(thresholds, within, label=label, color=color, linewidth=1.6)
-        xlabel, ylabel = _AXIS_LABELS[mode]
-        ax.set_xlabel(xlabel)
-        ax.set_ylabel(ylabel)
-        ax.set_xlim(0, max(max(r.get("thresholds_mm", [84])) for r in results))
-        ax.set_ylim(0, 100)
-        ax.grid(True, alpha=0.4)
-        ax.set_title(mode, fontsize="medium")
-        if k == 0:
-            ax.legend(loc="lower right", fontsize="small")
-    first = results[0]
-    fig.suptitle(
-        f"{first.get('dataset', '')}: {first['frames']} frames, {first['joints']} joints",
-        fontsize="medium",
-    )
-    return _save(fig, Path(path))
 
 
 def segmentation_figure(est, store, path, *, frames: int = SEGMENTATION_FRAMES, points: int = 1024):
@@ -1533,7 +1494,6 @@ __all__ = [
     "ensure_synth",
     "fit_or_load",
     "load_report",
-    "plot_success_panels",
     "render_markdown",
     "run_ablation",
     "run_benchmark",

@@ -36,12 +36,10 @@ from handbench.errors import HandbenchError
 DATASET = "hands2017"
 #: The demo's own bookkeeping file in OUT: the settings hash of each finished stage.
 STATE_FILE = "demo_state.json"
-#: Centre source of the test store. HANDS2017's protocol centres test crops on the challenge's
-#: bounding boxes ("bbox"), but handbench.preprocess.crop.center_from_bbox takes the box's
-#: median depth, which lands on the background when the hand covers less than half of the box
-#: (most synthetic frames), so the demo centres test crops on the ground truth ("gt") until that
-#: is fixed; train and test are then cropped alike and every method is scored the same way.
-TEST_CENTER_SOURCE = "gt"
+#: Centre source of the test store: HANDS2017's protocol, the challenge's bounding boxes
+#: (handbench.preprocess.crop.center_from_bbox, from the hand's near surface in the box). The
+#: training store is centred on the ground truth, as in the paper.
+TEST_CENTER_SOURCE = "bbox"
 #: torch threads of the demo. One: the demo's networks are small, so each step is a thousand
 #: short operations, and with two threads on two cores that other programs also use, every
 #: operation waits for a descheduled thread; measured on this project's 2-core machine under
@@ -333,8 +331,7 @@ def run_demo(
     finished("submit", t0)
 
     # 5. comparison --------------------------------------------------------------------------
-    from handbench.benchmark import plot_success_panels
-    from handbench.evaluation.plots import plot_per_joint_errors
+    from handbench.evaluation.plots import plot_per_joint_errors, plot_success_panels
 
     comparison = out / "comparison.md"
     command = f"handbench demo --out {out} --seed {seed}{' --quick' if quick else ''}"

@@ -165,6 +165,29 @@ def test_respel_train_resume_predict_uvd(nyu_store, tmp_path):
     assert len(lines) == 20 and all(len(line.split()) == 14 * 3 for line in lines)
 
 
+def test_threads_option_and_epoch_lines_on_stderr(nyu_store, tmp_path, monkeypatch):
+    import torch
+
+    calls = []
+    monkeypatch.setattr(torch, "set_num_threads", calls.append)
+    out = tmp_path / "t"
+    args = ["train", "--data", str(nyu_store), "--estimator", "respel", "--preset", "tiny",
+            "--epochs", "1", "--out", str(out), "--threads", "1",
+            *[a for a in TINY if a != "-q"]]  # fmt: skip
+    result = run(args)
+    assert calls == [1]
+    # Progress and epoch lines on stderr; stdout holds only the summary.
+    assert "epoch 1/1: loss" in result.stderr and "epoch 1/1" not in result.stdout
+    assert result.stdout.startswith("epoch 1: loss")
+    run(["predict", "--model", str(out), "--data", str(nyu_store), "--out",
+         str(tmp_path / "p.txt"), "--threads", "2", "-q"])  # fmt: skip
+    assert calls == [1, 2]
+    # A non-torch estimator never imports torch for --threads.
+    run(["train", "--data", str(nyu_store), "--estimator", "mean-pose", "--out",
+         str(tmp_path / "m"), "--threads", "3", "-q"])  # fmt: skip
+    assert calls == [1, 2]
+
+
 def test_train_refuses_to_overwrite_without_a_flag(nyu_store, tmp_path, capsys):
     args = [
         "train",

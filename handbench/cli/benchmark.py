@@ -7,6 +7,7 @@ from pathlib import Path
 
 import click
 
+from handbench.cli.train import threads_option
 from handbench.errors import HandbenchError
 
 
@@ -90,12 +91,7 @@ def _points_list(text: str | None) -> tuple[int, ...]:
     "[default: REPORT_DIR/model].",
 )
 @click.option("--label", help="The method's name in tables and plots [default: estimator-preset].")
-@click.option(
-    "--threads",
-    type=click.IntRange(min=1),
-    help="torch threads [default: torch's, one per core]; small networks on a shared CPU "
-    "often train fastest with 1.",
-)
+@threads_option
 @click.option(
     "--compare",
     "others",

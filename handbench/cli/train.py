@@ -27,6 +27,13 @@ RECIPE_TRAIN_KEYS = frozenset(
 )
 #: Datasets whose community results format is uvd (``--format uvd``).
 UVD_DATASETS = ("nyu", "icvl", "msra")
+#: ``--threads`` of train, predict and benchmark.
+threads_option = click.option(
+    "--threads",
+    type=click.IntRange(min=1),
+    help="torch threads [default: torch's, one per core]; small networks on a shared CPU "
+    "often run fastest with 1.",
+)
 
 
 # --- option parsing ------------------------------------------------------------------------------
@@ -185,6 +192,7 @@ def _check_model_dir(out: Path, *, resume: bool, overwrite: bool) -> None:
     required=True,
     help="Model folder to write (estimator.json, weights, checkpoint, log).",
 )
+@threads_option
 @click.option("-q", "--quiet", is_flag=True, help="No progress bar.")
 def train(
     data_path,
@@ -201,6 +209,7 @@ def train(
     overwrite,
     recipe,
     out,
+    threads,
     quiet,
 ):
     """Train an estimator on a prepared store and save it to MODEL_DIR (--out).
@@ -217,6 +226,7 @@ def train(
       handbench train --recipe recipes/nyu_regression.toml --out models/nyu-reg
     """
     from handbench.estimators import make_estimator
+    from handbench.estimators.base import set_torch_threads
     from handbench.estimators.data import training_view
 
     params, recipe_doc = {}, None
@@ -249,6 +259,7 @@ def train(
         if value is not None:
             params[key] = value
     est = make_estimator(name, preset, **params)
+    set_torch_threads(est, threads)
     joints = joints or "eval"
 
     _check_model_dir(out, resume=resume, overwrite=overwrite)
@@ -383,17 +394,20 @@ def check_layouts(model_layout: str | None, store) -> str:
     show_default=True,
     help="Which subset of the stored points is used.",
 )
+@threads_option
 @click.option("-q", "--quiet", is_flag=True, help="No progress bar.")
-def predict(model_dir, data_path, out, fmt, points, batch_size, seed, quiet):
+def predict(model_dir, data_path, out, fmt, points, batch_size, seed, threads, quiet):
     """Predict joints for every frame of a store and write them in camera mm.
 
     The model predicts in the normalised frame; the store's transform maps the joints back to
     camera millimetres, so every method is scored the same way by `handbench evaluate`.
     """
     from handbench.estimators import load_estimator
+    from handbench.estimators.base import set_torch_threads
     from handbench.estimators.data import predict_store
 
     est = load_estimator(model_dir)
+    set_torch_threads(est, threads)
     store = _open_store(data_path)
     layout = check_layouts(getattr(est, "layout_", None), store)
     if fmt == "uvd" and store.dataset not in UVD_DATASETS:

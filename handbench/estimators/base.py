@@ -302,6 +302,18 @@ def read_model_file(model_dir: Path) -> dict[str, Any]:
     return doc
 
 
+def set_torch_threads(estimator: Estimator, threads: int | None) -> None:
+    """``torch.set_num_threads(threads)`` for a torch estimator; nothing for None or others.
+
+    The CLI's ``--threads``: small networks on a shared CPU often run fastest on one thread,
+    since each of their many short operations otherwise waits for a descheduled thread.
+    """
+    if threads is not None and estimator.requires_torch:
+        import torch
+
+        torch.set_num_threads(int(threads))
+
+
 def clone(estimator: Estimator) -> Estimator:
     """A new, unfitted estimator with the same hyper-parameters (deep-copied)."""
     params = estimator.get_params()

@@ -33,6 +33,7 @@ import os
 import pickle
 import queue
 import re
+import sys
 import threading
 import time
 import warnings
@@ -467,7 +468,7 @@ def fit_estimator(
                     record["val_points"] = n_val
                 history.append(record)
                 if progress and ctx.is_main:
-                    tqdm.write(_epoch_line(record, cfg.epochs))
+                    tqdm.write(_epoch_line(record, cfg.epochs), file=sys.stderr)
                 if ctx.is_main and checkpoint_dir is not None:
                     _write_checkpoint(ckpt_path, net, opt, epoch + 1, params, history)
                     text = "".join(json.dumps(r) + "\n" for r in history)

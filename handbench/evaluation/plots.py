@@ -27,9 +27,12 @@ _AXIS_LABELS = {
     "mean-frame": ("Mean distance threshold (mm)", "Fraction of frames within distance (%)"),
     "joint": ("Distance threshold (mm)", "Fraction of joints within distance (%)"),
 }
+#: The success-curve modes, in the order :func:`plot_success_panels` draws them.
+CURVE_MODES = tuple(_AXIS_LABELS)
 
 
-def _figure(width: float, height: float):
+def new_figure(width: float, height: float):
+    """A matplotlib ``Figure`` of ``width`` x ``height`` inches on an Agg canvas (no pyplot)."""
     try:
         from matplotlib.backends.backend_agg import FigureCanvasAgg
         from matplotlib.figure import Figure
@@ -42,7 +45,8 @@ def _figure(width: float, height: float):
     return fig
 
 
-def _save(fig, path: Path) -> Path:
+def save_figure(fig, path: Path) -> Path:
+    """Write ``fig`` to ``path`` as PNG, atomically; returns ``path``."""
     with atomic_path(path, suffix=".png") as tmp:
         fig.savefig(tmp, format="png", bbox_inches="tight")
     return path
@@ -53,6 +57,25 @@ def _colors(n: int):
 
     cmap = colormaps["tab10" if n <= 10 else "tab20"]
     return [cmap(i % cmap.N) for i in range(n)]
+
+
+def _draw_success(ax, results: list[dict], mode: str) -> None:
+    for result, color in zip(results, _colors(len(results)), strict=True):
+        thresholds = result.get("thresholds_mm", list(range(85)))
+        within = 100.0 * np.asarray(result["fraction_within"][mode])
+        label = f"{result.get('label', '')} ({result['mean_error_mm']:.2f} mm)"
+        ax.plot(thresholds, within, label=label, color=color, linewidth=1.6)
+    xlabel, ylabel = _AXIS_LABELS[mode]
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    ax.set_xlim(0, max(max(r.get("thresholds_mm", [84])) for r in results))
+    ax.set_ylim(0, 100)
+    ax.grid(True, alpha=0.4)
+
+
+def _title(results: list[dict]) -> str:
+    first = results[0]
+    return f"{first.get('dataset', '')}: {first['frames']} frames, {first['joints']} joints"
 
 
 def plot_success_curves(results: list[dict], path, *, mode: str = "max-frame") -> Path:
@@ -66,23 +89,33 @@ def plot_success_curves(results: list[dict], path, *, mode: str = "max-frame") -
     Returns:
         ``path``.
     """
-    fig = _figure(6.4, 4.8)
+    fig = new_figure(6.4, 4.8)
     ax = fig.add_subplot()
-    for result, color in zip(results, _colors(len(results)), strict=True):
-        thresholds = result.get("thresholds_mm", list(range(85)))
-        within = 100.0 * np.asarray(result["fraction_within"][mode])
-        label = f"{result.get('label', '')} ({result['mean_error_mm']:.2f} mm)"
-        ax.plot(thresholds, within, label=label, color=color, linewidth=1.6)
-    xlabel, ylabel = _AXIS_LABELS[mode]
-    ax.set_xlabel(xlabel)
-    ax.set_ylabel(ylabel)
-    ax.set_xlim(0, max(max(r.get("thresholds_mm", [84])) for r in results))
-    ax.set_ylim(0, 100)
-    ax.grid(True, alpha=0.4)
+    _draw_success(ax, results, mode)
     ax.legend(loc="lower right", fontsize="small")
-    first = results[0]
-    ax.set_title(f"{first.get('dataset', '')}: {first['frames']} frames, {first['joints']} joints")
-    return _save(fig, Path(path))
+    ax.set_title(_title(results))
+    return save_figure(fig, Path(path))
+
+
+def plot_success_panels(results: list[dict], path) -> Path:
+    """The three success curves side by side (max-frame, mean-frame, joint), every method on each.
+
+    Args:
+        results: :func:`~handbench.evaluation.report.evaluate_files` dicts.
+        path: PNG to write (atomically).
+
+    Returns:
+        ``path``.
+    """
+    fig = new_figure(15.0, 4.4)
+    for k, mode in enumerate(CURVE_MODES):
+        ax = fig.add_subplot(1, len(CURVE_MODES), k + 1)
+        _draw_success(ax, results, mode)
+        ax.set_title(mode, fontsize="medium")
+        if k == 0:
+            ax.legend(loc="lower right", fontsize="small")
+    fig.suptitle(_title(results), fontsize="medium")
+    return save_figure(fig, Path(path))
 
 
 def plot_per_joint_errors(results: list[dict], path) -> Path:
@@ -91,7 +124,7 @@ def plot_per_joint_errors(results: list[dict], path) -> Path:
     names = first.get("joint_names") or [str(j) for j in range(first["joints"])]
     names = [NYU14_DISPLAY.get(n, n) for n in names] + ["mean"]
     count = len(results)
-    fig = _figure(max(6.4, 0.45 * len(names) * max(1, count / 2) + 1.5), 4.8)
+    fig = new_figure(max(6.4, 0.45 * len(names) * max(1, count / 2) + 1.5), 4.8)
     ax = fig.add_subplot()
     x = np.arange(len(names))
     width = 0.8 / count
@@ -104,7 +137,7 @@ def plot_per_joint_errors(results: list[dict], path) -> Path:
     ax.set_ylabel("Mean error (mm)")
     ax.grid(True, axis="y", alpha=0.4)
     ax.legend(loc="upper left", fontsize="small")
-    return _save(fig, Path(path))
+    return save_figure(fig, Path(path))
 
 
 def write_plots(results: list[dict], path) -> list[Path]:

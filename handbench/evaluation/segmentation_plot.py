@@ -18,7 +18,7 @@ import numpy as np
 
 from handbench.core.joints import PART_COLORS, PARTS, get_layout
 from handbench.errors import HandbenchError
-from handbench.evaluation.plots import _figure, _save
+from handbench.evaluation.plots import new_figure, save_figure
 
 
 def part_colors(parts: np.ndarray) -> np.ndarray:
@@ -86,7 +86,7 @@ def plot_segmentation(
     bones = get_layout(layout).bones if (joints_norm is not None and layout) else ()
     cols = min(count, 4)
     rows = -(-count // cols)
-    fig = _figure(3.0 * cols, 3.2 * rows + 0.5)
+    fig = new_figure(3.0 * cols, 3.2 * rows + 0.5)
     colors = part_colors(parts)
     # One square extent for every panel, so hand sizes compare across frames.
     xy = points_norm[..., :2]
@@ -120,7 +120,7 @@ def plot_segmentation(
     if title:
         fig.suptitle(title, fontsize="medium")
     fig.subplots_adjust(bottom=0.12 if rows == 1 else 0.06, wspace=0.05, hspace=0.15)
-    return _save(fig, Path(path))
+    return save_figure(fig, Path(path))
 
 
 __all__ = ["part_colors", "part_fractions", "plot_segmentation"]
