@@ -20,8 +20,9 @@ graph (outputs compared), OpenMP's wait policy and one thread.
 
 Threads: ``torch.set_num_threads(--threads)`` (2, this machine's cores). By default the workers
 run with ``OMP_WAIT_POLICY=PASSIVE``: on a machine shared with other jobs, OpenMP threads that
-spin at every barrier make each of the model's ~200 parallel regions wait for a descheduled
-thread (the variants measure the default policy as well).
+spin at every barrier make each of the model's parallel regions wait for a descheduled thread.
+The variants measure the default policy too, on the machine as it is and under a controlled
+load (two busy processes started next to the worker).
 
 Usage:
     .venv/bin/python benchmarks/bench_inference.py [--quick] [--threads 2] [--json OUT]
@@ -197,7 +198,7 @@ def worker(cfg: dict) -> dict:
             ref = net(points)["joints"]
             out["max_abs_diff_vs_fp32"] = float((first["joints"].float() - ref).abs().max())
             ab, wb = torch.randn(b * n, k).bfloat16(), torch.randn(k, k).bfloat16()
-            t_bf = _best(lambda: ab @ wb, 3)
+            t_bf = _best(lambda: ab @ wb, 3)[0]
             out["bf16_matmul_gflops"] = 2.0 * b * n * k * k / t_bf / 1e9
             del ab, wb
         del first
@@ -273,7 +274,15 @@ def run_config(cfg: dict, policy: str) -> dict:
     if cfg["path"].startswith("compile"):
         env["TORCHINDUCTOR_FORCE_DISABLE_CACHES"] = "1"  # time a cold compilation
     cmd = [sys.executable, os.path.abspath(__file__), "--worker", json.dumps(cfg)]
-    proc = subprocess.run(cmd, env=env, capture_output=True, text=True, check=False)
+    # A controlled stand-in for other jobs on the machine: busy processes, one per core asked.
+    spin = "import time\nt = time.time()\nwhile time.time() - t < 600: pass"
+    spinners = [subprocess.Popen([sys.executable, "-c", spin]) for _ in range(cfg.get("busy", 0))]
+    try:
+        proc = subprocess.run(cmd, env=env, capture_output=True, text=True, check=False)
+    finally:
+        for sp in spinners:
+            sp.kill()
+            sp.wait()
     lines = [ln for ln in proc.stdout.splitlines() if ln.startswith("RESULT ")]
     if proc.returncode or not lines:
         tail = (proc.stderr or proc.stdout).strip().splitlines()[-3:]
@@ -329,8 +338,29 @@ def variants(threads: int) -> list[tuple[str, dict, str]]:
         ("bfloat16 autocast (reference layers, AMX)", {**h, "path": "autocast-bf16"}, "passive"),
         ("reference, default OpenMP wait policy", {**h, "path": "reference"}, "default"),
         ("folded (default), default OpenMP wait policy", {**h, "path": "folded"}, "default"),
+        ("under 2 busy processes: folded, passive", {**h, "path": "folded", "busy": 2}, "passive"),
+        (
+            "under 2 busy processes: folded, default OpenMP wait policy",
+            {**h, "path": "folded", "busy": 2},
+            "default",
+        ),
+        (
+            "under 2 busy processes: reference, passive",
+            {**h, "path": "reference", "busy": 2},
+            "passive",
+        ),
+        (
+            "under 2 busy processes: reference, default OpenMP wait policy",
+            {**h, "path": "reference", "busy": 2},
+            "default",
+        ),
         ("reference, 1 thread", {**one, "path": "reference"}, "passive"),
         ("folded (default), 1 thread", {**one, "path": "folded"}, "passive"),
+        (
+            "folded, in place, untiled, 1 thread",
+            {**one, "path": "folded", "tile_rows": 1 << 30},
+            "passive",
+        ),
         ("batch 1: reference", {**b1, "path": "reference"}, "passive"),
         ("batch 1: folded (default)", {**b1, "path": "folded"}, "passive"),
         ("batch 1: onnxruntime", {**b1, "path": "onnx"}, "passive"),

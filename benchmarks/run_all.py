@@ -12,7 +12,8 @@ Usage:
         [--reuse DIR] [--out docs/performance.md]
 
 ``--reuse DIR`` renders from JSON files already in DIR (``<name>.json``) instead of running the
-scripts whose file is there (to re-render, or to combine runs made when the machine was quiet).
+scripts whose file is there (to re-render, or to combine runs made when the machine was quiet);
+``--keep DIR`` writes them there, with ``machine.json`` (the machine and date of the runs).
 """
 
 from __future__ import annotations
@@ -116,6 +117,8 @@ def _fmt(x, digits=2) -> str:
         if abs(x) >= 100:
             return f"{x:,.0f}"
         return f"{x:.{digits}f}"
+    if isinstance(x, int) and not isinstance(x, bool) and abs(x) >= 10000:
+        return f"{x:,}"
     return str(x)
 
 
@@ -235,7 +238,10 @@ def render_inference(doc: dict) -> list[str]:
         "",
         "paper preset, 21 joints, N = 1024, batch 32 unless the batch column says 1; each row "
         "a fresh process measured in this run with its own matmul limit. `first call` "
-        "includes compilation for torch.compile (inductor's caches disabled: a cold compile).",
+        "includes compilation for torch.compile (inductor's caches disabled: a cold compile). "
+        "`fraction (CPU time)` compares CPU-seconds, which thread pools spend differently "
+        "(onnxruntime's can exceed 1): compare it between torch paths only. `busy` rows run "
+        "next to two busy-looping processes (a controlled stand-in for other jobs).",
         "",
     ]
     cols = [
@@ -381,7 +387,7 @@ def render_prepare(doc: dict) -> list[str]:
         lines += _table(
             cols,
             [
-                [r["workers"], r["decode_fps"], r["prepare_fps"], r["ratio"]]
+                [r["workers"], r["decode_fps"], r["prepare_fps"], f"{r['ratio']:.3f}"]
                 for r in doc["throughput"]
             ],
         ) + [""]
@@ -603,9 +609,24 @@ def what_helped(docs: dict[str, dict]) -> list[str]:
             "`OMP_WAIT_POLICY=PASSIVE` (folded; spinning OpenMP threads wait on descheduled "
             "ones at each of the tiles' parallel regions)",
         )
+        cmp(
+            "under 2 busy processes: folded, default OpenMP wait policy",
+            "under 2 busy processes: folded, passive",
+            "`OMP_WAIT_POLICY=PASSIVE` with two busy processes competing for the cores (folded)",
+        )
+        cmp(
+            "under 2 busy processes: reference, default OpenMP wait policy",
+            "under 2 busy processes: reference, passive",
+            "`OMP_WAIT_POLICY=PASSIVE` with two busy processes (reference layers)",
+        )
         cmp("reference, 1 thread", "folded (default), 1 thread", "folded network on 1 thread")
+        cmp(
+            "folded, in place, untiled, 1 thread",
+            "folded (default), 1 thread",
+            "tiles on 1 thread (folded, in place, untiled -> default tiles)",
+        )
         cmp("batch 1: reference", "batch 1: folded (default)", "batch 1: folded network")
-        r = var.get("bfloat16 autocast (reference layers, AMX)")
+        r = next((v for k, v in var.items() if k.startswith("bfloat16 autocast")), None)
         if r:
             lines.append(
                 f"- bfloat16 autocast (reference layers): {r['ms_per_frame']:.1f} ms/frame, max "
@@ -638,8 +659,11 @@ def what_helped(docs: dict[str, dict]) -> list[str]:
             "",
         ]
     lines += [
-        "Preparing, evaluation and the renderer were not changed by this work: their figures "
-        "are their owners' benchmarks, run here.",
+        "Evaluation and the renderer were not changed by this work: their figures are their "
+        "owners' benchmarks, run here. Preparing: its crop runs on OpenCV kernels (`inRange`, "
+        "`findNonZero`, `moments`) on one OpenCV thread, and points are stored with lz4 level 1 "
+        "(`handbench/storage/store.py` gives the codec measurements); the table in section 2 "
+        "is the pipeline as it is now.",
         "",
     ]
     return lines
@@ -709,6 +733,13 @@ def main() -> None:
     from handbench.core.atomic import atomic_write_text
 
     machine = machine_info()
+    # The machine (and the date) of the runs a page is rendered from: the reused ones' if kept.
+    kept_machine = args.reuse / "machine.json" if args.reuse else None
+    if kept_machine is not None and kept_machine.is_file():
+        machine = json.loads(kept_machine.read_text())
+    if args.keep:
+        args.keep.mkdir(parents=True, exist_ok=True)
+        (args.keep / "machine.json").write_text(json.dumps(machine, indent=1))
     docs: dict[str, dict] = {}
     with tempfile.TemporaryDirectory(prefix="handbench_bench_") as tmp:
         for name in args.only:
@@ -719,7 +750,6 @@ def main() -> None:
             else:
                 docs[name] = run_benchmark(name, args.quick, Path(tmp))
             if args.keep and "error" not in docs[name]:
-                args.keep.mkdir(parents=True, exist_ok=True)
                 (args.keep / f"{name}.json").write_text(json.dumps(docs[name], indent=1))
     page = render_page(docs, machine)
     atomic_write_text(args.out, page)
