@@ -160,8 +160,9 @@ class HandCrop:
         """``(u, v, d)`` of all cropped pixels, or of ``indices`` into them: int64, int64,
         float64 mm."""
         uv = self.uv if indices is None else self.uv[indices]
-        du, dv = uv[:, 0].astype(np.int64), uv[:, 1].astype(np.int64)
-        return du + self.u0, dv + self.v0, self.window[dv, du].astype(np.float64)
+        du, dv = uv[:, 0], uv[:, 1]
+        d = self.window[dv, du].astype(np.float64)
+        return np.add(du, self.u0, dtype=np.int64), np.add(dv, self.v0, dtype=np.int64), d
 
     def points(self, indices: np.ndarray | None = None) -> np.ndarray:
         """(P, 3) or (len(indices), 3) float64 points in camera mm.
@@ -169,11 +170,9 @@ class HandCrop:
         The back-projection of :func:`handbench.core.camera.uvd_to_xyz`,
         ``x = (u - cx) d / fx``, with ``(u - cx) / fx`` taken from a per-camera table.
         """
-        uv = self.uv if indices is None else self.uv[indices]
-        du, dv = uv[:, 0], uv[:, 1]
-        d = self.window[dv, du].astype(np.float64)
+        u, v, d = self.pixels(indices)
         t = _slopes(self.camera)
-        return np.stack([t.k_u[du + self.u0] * d, t.k_v[dv + self.v0] * d, d], axis=-1)
+        return np.stack([t.k_u[u] * d, t.k_v[v] * d, d], axis=-1)
 
     def centroid(self) -> np.ndarray:
         """(3,) float64 mean of all the points in camera mm (NaN for an empty crop)."""
