@@ -37,6 +37,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import functools
 import hashlib
 import json
 import math
@@ -215,16 +216,53 @@ class PreparedFrame:
 def frame_rng(seed: int, frame_index: int) -> np.random.Generator:
     """The generator of frame ``frame_index`` (its position in the store).
 
-    ``SeedSequence([seed, frame_index])`` (NumPy's way to derive independent streams) feeding an
-    SFC64 bit generator (the fastest of NumPy's for the draws sampling makes): one stream per
-    frame, so a store does not depend on the number of workers, the order chunks finish in,
-    sharding or interruptions.
+    A Philox generator (counter-based: its streams are independent by construction) keyed by
+    ``SeedSequence(seed)`` and started at the counter ``(0, 0, frame_index, 0)``: one stream
+    per frame, so a store does not depend on the number of workers, the order chunks finish
+    in, sharding or interruptions, and any frame can be prepared again on its own.
     """
+    _check_rng_args(seed, frame_index)
+    counter = np.array([0, 0, int(frame_index), 0], np.uint64)
+    return np.random.Generator(np.random.Philox(key=_philox_key(int(seed)), counter=counter))
+
+
+class _FrameRngs:
+    """:func:`frame_rng` for the frames of a chunk: one generator, moved to each frame's stream.
+
+    Gives the same draws as ``frame_rng(seed, k)`` (tested) without building a bit generator per
+    frame, which cost 60 us per frame right after a PNG decode (caches cold); a generator it
+    returns is valid until the next call.
+    """
+
+    def __init__(self, seed: int):
+        _check_rng_args(seed, 0)
+        self._key = _philox_key(int(seed))
+        self._bit_generator = np.random.Philox(key=self._key)
+        self._generator = np.random.Generator(self._bit_generator)
+
+    def __call__(self, frame_index: int) -> np.random.Generator:
+        _check_rng_args(0, frame_index)
+        self._bit_generator.state = {
+            "bit_generator": "Philox",
+            "state": {"counter": np.array([0, 0, frame_index, 0], np.uint64), "key": self._key},
+            "buffer": np.zeros(4, np.uint64),
+            "buffer_pos": 4,  # the buffer is empty: the next draw computes a block
+            "has_uint32": 0,
+            "uinteger": 0,
+        }
+        return self._generator
+
+
+def _check_rng_args(seed: int, frame_index: int) -> None:
     if not (0 <= int(seed) < 2**64 and 0 <= int(frame_index) < 2**64):
         raise ValueError("seed and frame index must be in [0, 2**64)")
-    return np.random.Generator(
-        np.random.SFC64(np.random.SeedSequence([int(seed), int(frame_index)]))
-    )
+
+
+@functools.lru_cache(maxsize=16)
+def _philox_key(seed: int) -> np.ndarray:
+    key = np.random.SeedSequence(seed).generate_state(2, np.uint64)
+    key.setflags(write=False)
+    return key
 
 
 def reference_center(
@@ -475,6 +513,7 @@ def _process_chunk(job, chunk, start, records, centers, arrays=None) -> _ChunkRe
     }
     reasons = [""] * n
     source_code = CENTER_SOURCES.index(cfg.center_source)
+    rngs = _FrameRngs(cfg.seed)
     for k, (record, centre) in enumerate(zip(records, centers, strict=True)):
         if record.joints_mm is not None:
             out["joints_mm"][k] = record.joints_mm
@@ -493,7 +532,7 @@ def _process_chunk(job, chunk, start, records, centers, arrays=None) -> _ChunkRe
                 depth,
                 job.camera,
                 cfg,
-                frame_rng(cfg.seed, start + k),
+                rngs(start + k),
                 joints_mm=record.joints_mm,
                 bbox_px=record.bbox_px,
                 center_mm=centre,

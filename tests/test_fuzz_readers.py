@@ -458,4 +458,39 @@ def test_png_intact_reads(scratch, good_png):
         _text.read_png(path, height=480, width=640, channels=1, dtype=np.uint16)
 
 
+def test_png_faults_are_named(scratch, good_png):
+    import cv2
+
+    def read(blob=None, name="depth.png"):
+        path = scratch / name if blob is None else write(scratch, name, blob)
+        return _text.read_png(path, height=48, width=64, channels=1, dtype=np.uint16)
+
+    with pytest.raises(InputFormatError, match="depth image not found"):
+        read(name="missing.png")
+    with pytest.raises(InputFormatError, match="truncated PNG"):
+        read(good_png[:-1])
+    idat = good_png.index(b"IDAT") + 8  # a byte inside the compressed pixels: its CRC fails
+    flipped = good_png[:idat] + bytes([good_png[idat] ^ 0xFF]) + good_png[idat + 1 :]
+    with pytest.raises(InputFormatError, match="corrupt PNG"):
+        read(flipped)
+    # OpenCV decodes other formats too: a 16-bit TIFF under a .png name is refused.
+    ok, tiff = cv2.imencode(".tiff", np.zeros((48, 64), np.uint16))
+    assert ok
+    with pytest.raises(InputFormatError, match="not a PNG file"):
+        read(tiff.tobytes())
+
+
+def test_png_is_decoded_from_its_bytes_when_opencv_cannot_open_the_path(
+    scratch, good_png, monkeypatch
+):
+    import cv2
+
+    path = write(scratch, "depth.png", good_png)
+    expected = _text.read_png(path, height=48, width=64, channels=1, dtype=np.uint16)
+    # cv2.imread fails on paths it cannot open (non-ASCII names on Windows): the bytes are read.
+    monkeypatch.setattr(cv2, "imread", lambda *args: None)
+    img = _text.read_png(path, height=48, width=64, channels=1, dtype=np.uint16)
+    np.testing.assert_array_equal(img, expected)
+
+
 del io, math

@@ -272,6 +272,19 @@ def test_frame_rng_is_keyed_by_seed_and_index():
         frame_rng(-1, 0)
 
 
+def test_the_chunk_generators_draw_what_frame_rng_draws():
+    from handbench.pipeline import _FrameRngs
+
+    rngs = _FrameRngs(3)
+    for k in (5, 0, 2**64 - 1, 5):  # revisiting 5: each call restarts the frame's stream
+        gen = rngs(k)
+        got = gen.random(7), gen.choice(10_000, 300, replace=False), gen.integers(0, 9, 3)
+        ref = frame_rng(3, k)
+        want = ref.random(7), ref.choice(10_000, 300, replace=False), ref.integers(0, 9, 3)
+        for a, b in zip(got, want, strict=True):
+            np.testing.assert_array_equal(a, b)
+
+
 def test_float_depth_takes_the_reference_crop_with_the_same_result():
     palm = np.array([-30.0, 20.0, 450.0])
     depth = render_hand(palm)

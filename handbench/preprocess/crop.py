@@ -50,7 +50,9 @@ def center_from_joints(joints_mm: np.ndarray) -> np.ndarray:
     Returns:
         (3,) float64 centre in camera mm (NaN when a joint is NaN).
     """
-    return np.asarray(joints_mm).reshape(-1, 3).mean(axis=0, dtype=np.float64)
+    joints = np.asarray(joints_mm).reshape(-1, 3)
+    # The ufunc directly: ndarray.mean's Python wrapper costs more than the sum of 21 joints.
+    return np.add.reduce(joints, axis=0, dtype=np.float64) / len(joints)
 
 
 def cube_pixel_box(
@@ -141,16 +143,17 @@ class HandCrop:
     only.
 
     Attributes:
-        window: (h, w) view of the depth map (rows ``v0 ..``, columns ``u0 ..``).
-        u0, v0: the window's top-left pixel.
-        uv: (P, 2) int32 ``(column, row)`` of the cropped pixels in the window, row-major order.
+        depth_mm: (H, W) the depth map (C-contiguous).
+        u0, v0: the top-left pixel of the window the crop was searched in.
+        uv: (P, 2) int32 ``(column, row)`` of the cropped pixels relative to ``(u0, v0)``, in
+            row-major order.
         camera: the intrinsics.
     """
 
-    __slots__ = ("_centroid", "camera", "u0", "uv", "v0", "window")
+    __slots__ = ("_centroid", "camera", "depth_mm", "u0", "uv", "v0")
 
-    def __init__(self, window, u0: int, v0: int, uv: np.ndarray, camera: Intrinsics, centroid):
-        self.window, self.u0, self.v0, self.uv = window, u0, v0, uv
+    def __init__(self, depth_mm, u0: int, v0: int, uv: np.ndarray, camera: Intrinsics, centroid):
+        self.depth_mm, self.u0, self.v0, self.uv = depth_mm, u0, v0, uv
         self.camera, self._centroid = camera, centroid
 
     def __len__(self) -> int:
@@ -159,10 +162,8 @@ class HandCrop:
     def pixels(self, indices: np.ndarray | None = None):
         """``(u, v, d)`` of all cropped pixels, or of ``indices`` into them: int64, int64,
         float64 mm."""
-        uv = self.uv if indices is None else self.uv[indices]
-        du, dv = uv[:, 0], uv[:, 1]
-        d = self.window[dv, du].astype(np.float64)
-        return np.add(du, self.u0, dtype=np.int64), np.add(dv, self.v0, dtype=np.int64), d
+        du, dv, d = self._gather(indices)
+        return du + np.int64(self.u0), dv + np.int64(self.v0), d.astype(np.float64)
 
     def points(self, indices: np.ndarray | None = None) -> np.ndarray:
         """(P, 3) or (len(indices), 3) float64 points in camera mm.
@@ -170,9 +171,23 @@ class HandCrop:
         The back-projection of :func:`handbench.core.camera.uvd_to_xyz`,
         ``x = (u - cx) d / fx``, with ``(u - cx) / fx`` taken from a per-camera table.
         """
-        u, v, d = self.pixels(indices)
+        du, dv, d = self._gather(indices)
         t = _slopes(self.camera)
-        return np.stack([t.k_u[u] * d, t.k_v[v] * d, d], axis=-1)
+        out = np.empty((len(d), 3))
+        z = out[:, 2]
+        z[:] = d
+        np.multiply(np.take(t.k_u[self.u0 :], du), z, out=out[:, 0])
+        np.multiply(np.take(t.k_v[self.v0 :], dv), z, out=out[:, 1])
+        return out
+
+    def _gather(self, indices):
+        """Window column, row (int32) and depth (the map's type) of the pixels ``indices``."""
+        # np.take on flat positions: half the time of fancy indexing (uv[i], depth[v, u]).
+        uv = self.uv if indices is None else np.take(self.uv, indices, axis=0)
+        du, dv = uv[:, 0], uv[:, 1]
+        width = self.depth_mm.shape[1]
+        flat = (dv + self.v0) * width + (du + self.u0)
+        return du, dv, np.take(self.depth_mm.reshape(-1), flat)
 
     def centroid(self) -> np.ndarray:
         """(3,) float64 mean of all the points in camera mm (NaN for an empty crop)."""
@@ -260,19 +275,30 @@ def crop_pixels(
     """
     import cv2
 
-    depth_mm = np.asarray(depth_mm)
+    depth_mm = np.ascontiguousarray(depth_mm)
     if depth_mm.dtype not in FAST_CROP_DTYPES:
         raise TypeError(f"crop_pixels needs uint8 or uint16 depths (mm), got {depth_mm.dtype}")
     if depth_mm.shape != (cam.height, cam.width):
         raise ValueError(f"depth map {depth_mm.shape} does not match the camera's image size")
     u0, u1, v0, v1 = cube_pixel_box(center_mm, cube_mm, cam, depth_range_mm)
-    if u0 >= u1 or v0 >= v1:
-        u0 = u1 = v0 = v1 = 0
     cx, cy, cz = (float(x) for x in np.asarray(center_mm, dtype=np.float64).reshape(3))
     h = cube_mm / 2.0
-    near = max(cz - h, depth_range_mm[0], 1.0)  # 1: depth 0 means no data
-    top = float(np.iinfo(depth_mm.dtype).max)
-    far = min(cz + h, depth_range_mm[1], top - 1)
+    top = int(np.iinfo(depth_mm.dtype).max)
+    # Integer depths: near <= d <= far  <=>  ceil(near) <= d <= floor(far).
+    near = math.ceil(max(cz - h, depth_range_mm[0], 1.0))  # 1: depth 0 means no data
+    far = math.floor(min(cz + h, depth_range_mm[1], top - 1))
+    uv, centroid = np.empty((0, 2), np.int32), np.full(3, np.nan)
+    if u0 >= u1 or v0 >= v1 or near > far:
+        return HandCrop(depth_mm, 0, 0, uv, cam, centroid)
+    # The z test alone first (scalar bounds: one cheap pass over the window), then the full
+    # test on the bounding rectangle of what passed it: every pixel of the crop passes the z
+    # test, so none lies outside that rectangle, which on hand frames is a quarter of the
+    # window (measured on synthetic frames: median 26%).
+    in_z = cv2.inRange(depth_mm[v0:v1, u0:u1], near, far)
+    x, y, w, hgt = cv2.boundingRect(in_z)
+    if w == 0 or hgt == 0:
+        return HandCrop(depth_mm, 0, 0, uv, cam, centroid)
+    u0, u1, v0, v1 = u0 + x, u0 + x + w, v0 + y, v0 + y + hgt
     t = _slopes(cam)
     bounds = []
     for inv, absinv, axis, c, a0, a1 in (
@@ -285,15 +311,12 @@ def crop_pixels(
         hi = np.floor(np.clip(hi, 0.0, far)).astype(depth_mm.dtype)
         if a0 <= axis < a1:  # the principal column/row: x = 0 there at every depth
             inside = abs(c) <= h
-            lo[axis - a0] = math.ceil(near) if inside else top
-            hi[axis - a0] = math.floor(far) if inside else 0
+            lo[axis - a0] = near if inside else top
+            hi[axis - a0] = far if inside else 0
         bounds.append((lo, hi))
     (lo_u, hi_u), (lo_v, hi_v) = bounds
     window = depth_mm[v0:v1, u0:u1]
-    uv, centroid = np.empty((0, 2), np.int32), np.full(3, np.nan)
-    if window.size == 0:
-        return HandCrop(window, u0, v0, uv, cam, centroid)
-    # OpenCV's kernels, one pass each over the window (NumPy's masks, flatnonzero and masked
+    # OpenCV's kernels, one pass each over the rectangle (NumPy's masks, flatnonzero and masked
     # sums took twice the time).
     mask = cv2.inRange(
         window, np.maximum(lo_v[:, None], lo_u[None, :]), np.minimum(hi_v[:, None], hi_u[None, :])
@@ -311,7 +334,7 @@ def crop_pixels(
             m["m00"],
         ]
         centroid = np.array(sums) / len(uv)
-    return HandCrop(window, u0, v0, uv, cam, centroid)
+    return HandCrop(depth_mm, u0, v0, uv, cam, centroid)
 
 
 def _window_camera(cam: Intrinsics, u0: int, u1: int, v0: int, v1: int) -> Intrinsics:
