@@ -164,6 +164,26 @@ def test_fast_crop_on_axis_pixels():
     np.testing.assert_allclose(outside.points(), ref, atol=1e-9)
 
 
+def test_fast_crop_of_pixels_in_the_z_slab_but_beside_the_cube_is_empty():
+    # The crop tests x and y on the rectangle of the pixels that pass the z test; here every such
+    # pixel (the window's corners, at the far face) is outside the cube in x and y.
+    cam = CAMERAS["bighand"]
+    centre = np.array([0.0, 0.0, 500.0])
+    u0, u1, v0, v1 = cube_pixel_box(centre, 200.0, cam, (100.0, 1500.0))
+    depth = np.zeros((cam.height, cam.width), np.uint16)
+    depth[[v0, v0, v1 - 1, v1 - 1], [u0, u1 - 1, u0, u1 - 1]] = 590
+    assert len(crop_cube(depth, cam, centre, 200.0, (100.0, 1500.0))) == 0
+    crop = crop_pixels(depth, cam, centre, 200.0, (100.0, 1500.0))
+    assert len(crop) == 0 and crop.points().shape == (0, 3) and np.isnan(crop.centroid()).all()
+    # One pixel at the cube's centre depth in the same corner rectangle is kept alone.
+    depth[cam.height // 2, cam.width // 2] = 500
+    crop = crop_pixels(depth, cam, centre, 200.0, (100.0, 1500.0))
+    np.testing.assert_allclose(
+        crop.points(), crop_cube(depth, cam, centre, 200.0, (100.0, 1500.0)), atol=1e-9
+    )
+    assert len(crop) == 1
+
+
 def test_fast_crop_input_checks_and_saturation():
     cam = CAMERAS["bighand"]
     depth = np.full((cam.height, cam.width), 65535, np.uint16)  # saturated everywhere

@@ -29,6 +29,8 @@ from handbench.core.camera import Intrinsics, depth_to_points, uvd_to_xyz
 
 #: Depth types :func:`crop_pixels` takes (OpenCV's; others go through :func:`crop_cube`).
 FAST_CROP_DTYPES = (np.dtype(np.uint8), np.dtype(np.uint16))
+#: Their largest values (a saturated reading, never kept).
+_DTYPE_TOP = {dtype: int(np.iinfo(dtype).max) for dtype in FAST_CROP_DTYPES}
 
 #: The centre sources, in the order of their integer codes in a prepared store.
 CENTER_SOURCES: tuple[str, ...] = ("gt", "file", "bbox", "com")
@@ -198,47 +200,47 @@ class HandCrop:
 class _Slopes:
     """Per-camera tables for :func:`crop_pixels` (computed once per camera).
 
-    ``k_u = (u - cx) / fx`` per column (a point's x is ``k_u d``) and ``1 / k_u`` (0 where
-    ``k_u = 0``), its absolute value, and the principal column (-1 if none); the same per row.
+    ``k_u = (u - cx) / fx`` per column (a point's x is ``k_u d``) and ``k_v`` per row. For the
+    depth bounds, the W columns then the H rows in one (W + H,) array, so that one NumPy call
+    serves both: ``inv = 1 / k`` (0 where ``k = 0``), its absolute value, ``is_row``, and the
+    positions in it of the principal column and row (-1 if none).
     """
 
     k_u: np.ndarray
     k_v: np.ndarray
-    inv_u: np.ndarray
-    inv_v: np.ndarray
-    abs_inv_u: np.ndarray
-    abs_inv_v: np.ndarray
+    inv: np.ndarray
+    abs_inv: np.ndarray
+    is_row: np.ndarray
     axis_u: int
     axis_v: int
 
 
 @functools.lru_cache(maxsize=16)
 def _slopes(cam: Intrinsics) -> _Slopes:
-    def tables(n, c, f):
-        k = (np.arange(n) - c) / f
-        inv = np.zeros_like(k)
-        np.divide(1.0, k, out=inv, where=k != 0)
-        zero = np.flatnonzero(k == 0)
-        for a in (k, inv):
-            a.setflags(write=False)
-        absinv = np.abs(inv)
-        absinv.setflags(write=False)
-        return k, inv, absinv, int(zero[0]) if zero.size else -1
-
-    k_u, inv_u, abs_u, axis_u = tables(cam.width, cam.cx, cam.fx)
-    k_v, inv_v, abs_v, axis_v = tables(cam.height, cam.cy, cam.fy)
-    return _Slopes(k_u, k_v, inv_u, inv_v, abs_u, abs_v, axis_u, axis_v)
+    k_u = (np.arange(cam.width) - cam.cx) / cam.fx
+    k_v = (np.arange(cam.height) - cam.cy) / cam.fy
+    k = np.concatenate([k_u, k_v])
+    inv = np.zeros_like(k)
+    np.divide(1.0, k, out=inv, where=k != 0)
+    is_row = np.arange(len(k)) >= cam.width
+    zero_u, zero_v = np.flatnonzero(k_u == 0), np.flatnonzero(k_v == 0)
+    tables = (k_u, k_v, inv, np.abs(inv), is_row)
+    for a in tables:
+        a.setflags(write=False)
+    axis_u = int(zero_u[0]) if zero_u.size else -1
+    axis_v = cam.width + int(zero_v[0]) if zero_v.size else -1
+    return _Slopes(*tables, axis_u, axis_v)
 
 
 def _depth_bounds(
-    inv_k: np.ndarray, abs_inv_k: np.ndarray, c: float, h: float
+    inv_k: np.ndarray, abs_inv_k: np.ndarray, c, h: float
 ) -> tuple[np.ndarray, np.ndarray]:
     """Per pixel column (or row), the depths d with ``|k d - c| <= h``, given ``1 / k``.
 
     The point's x at column u is ``k d`` with ``k = (u - cx) / fx``, so the condition is the
     interval ``d in [c/k - h/|k|, c/k + h/|k|]`` (its ends swap with the sign of k, which the
-    absolute value takes care of). The principal column (k = 0, x = 0 at every depth) is not
-    handled here.
+    absolute value takes care of). ``c`` is a float or an array like ``inv_k``. The principal
+    column (k = 0, x = 0 at every depth) is not handled here.
 
     Returns:
         (lo, hi) float64 arrays.
@@ -283,13 +285,12 @@ def crop_pixels(
     u0, u1, v0, v1 = cube_pixel_box(center_mm, cube_mm, cam, depth_range_mm)
     cx, cy, cz = (float(x) for x in np.asarray(center_mm, dtype=np.float64).reshape(3))
     h = cube_mm / 2.0
-    top = int(np.iinfo(depth_mm.dtype).max)
+    top = _DTYPE_TOP[depth_mm.dtype]
     # Integer depths: near <= d <= far  <=>  ceil(near) <= d <= floor(far).
     near = math.ceil(max(cz - h, depth_range_mm[0], 1.0))  # 1: depth 0 means no data
     far = math.floor(min(cz + h, depth_range_mm[1], top - 1))
-    uv, centroid = np.empty((0, 2), np.int32), np.full(3, np.nan)
     if u0 >= u1 or v0 >= v1 or near > far:
-        return HandCrop(depth_mm, 0, 0, uv, cam, centroid)
+        return _empty_crop(depth_mm, cam)
     # The z test alone first (scalar bounds: one cheap pass over the window), then the full
     # test on the bounding rectangle of what passed it: every pixel of the crop passes the z
     # test, so none lies outside that rectangle, which on hand frames is a quarter of the
@@ -297,24 +298,21 @@ def crop_pixels(
     in_z = cv2.inRange(depth_mm[v0:v1, u0:u1], near, far)
     x, y, w, hgt = cv2.boundingRect(in_z)
     if w == 0 or hgt == 0:
-        return HandCrop(depth_mm, 0, 0, uv, cam, centroid)
+        return _empty_crop(depth_mm, cam)
     u0, u1, v0, v1 = u0 + x, u0 + x + w, v0 + y, v0 + y + hgt
     t = _slopes(cam)
-    bounds = []
-    for inv, absinv, axis, c, a0, a1 in (
-        (t.inv_u, t.abs_inv_u, t.axis_u, cx, u0, u1),
-        (t.inv_v, t.abs_inv_v, t.axis_v, cy, v0, v1),
-    ):
-        lo, hi = _depth_bounds(inv[a0:a1], absinv[a0:a1], c, h)
-        # d integer: lo <= d <= hi  <=>  ceil(lo) <= d <= floor(hi); clipped to [near, far].
-        lo = np.ceil(np.clip(lo, near, top)).astype(depth_mm.dtype)
-        hi = np.floor(np.clip(hi, 0.0, far)).astype(depth_mm.dtype)
-        if a0 <= axis < a1:  # the principal column/row: x = 0 there at every depth
+    lo, hi = _depth_bounds(t.inv, t.abs_inv, np.where(t.is_row, cy, cx), h)
+    # d integer: lo <= d <= hi  <=>  ceil(lo) <= d <= floor(hi); clipped to [near, far].
+    lo = np.ceil(np.clip(lo, near, top)).astype(depth_mm.dtype)
+    hi = np.floor(np.clip(hi, 0.0, far)).astype(depth_mm.dtype)
+    for axis, c in ((t.axis_u, cx), (t.axis_v, cy)):
+        if axis >= 0:  # the principal column/row: x = 0 there at every depth
             inside = abs(c) <= h
-            lo[axis - a0] = near if inside else top
-            hi[axis - a0] = far if inside else 0
-        bounds.append((lo, hi))
-    (lo_u, hi_u), (lo_v, hi_v) = bounds
+            lo[axis] = near if inside else top
+            hi[axis] = far if inside else 0
+    width = cam.width
+    lo_u, hi_u = lo[u0:u1], hi[u0:u1]
+    lo_v, hi_v = lo[width + v0 : width + v1], hi[width + v0 : width + v1]
     window = depth_mm[v0:v1, u0:u1]
     # OpenCV's kernels, one pass each over the rectangle (NumPy's masks, flatnonzero and masked
     # sums took twice the time).
@@ -322,19 +320,24 @@ def crop_pixels(
         window, np.maximum(lo_v[:, None], lo_u[None, :]), np.minimum(hi_v[:, None], hi_u[None, :])
     )
     found = cv2.findNonZero(mask)  # (P, 1, 2) int32 (column, row) in row-major order, or None
-    if found is not None:
-        uv = found.reshape(-1, 2)
-        # The centroid from the depth-weighted image moments of the crop (exact sums in
-        # float64): x = (u - cx) d / fx is linear in the column, so the sum of x over the crop
-        # is (m10 + (u0 - cx) m00) / fx with m00 = sum d, m10 = sum u d (window columns).
-        m = cv2.moments(cv2.bitwise_and(window, window, mask=mask))
-        sums = [
-            (m["m10"] + (u0 - cam.cx) * m["m00"]) / cam.fx,
-            (m["m01"] + (v0 - cam.cy) * m["m00"]) / cam.fy,
-            m["m00"],
-        ]
-        centroid = np.array(sums) / len(uv)
+    if found is None:
+        return _empty_crop(depth_mm, cam)
+    uv = found.reshape(-1, 2)
+    # The centroid from the depth-weighted image moments of the crop (exact sums in float64):
+    # x = (u - cx) d / fx is linear in the column, so the sum of x over the crop is
+    # (m10 + (u0 - cx) m00) / fx with m00 = sum d, m10 = sum u d (rectangle columns).
+    m = cv2.moments(cv2.bitwise_and(window, window, mask=mask))
+    sums = [
+        (m["m10"] + (u0 - cam.cx) * m["m00"]) / cam.fx,
+        (m["m01"] + (v0 - cam.cy) * m["m00"]) / cam.fy,
+        m["m00"],
+    ]
+    centroid = np.array(sums) / len(uv)
     return HandCrop(depth_mm, u0, v0, uv, cam, centroid)
+
+
+def _empty_crop(depth_mm: np.ndarray, cam: Intrinsics) -> HandCrop:
+    return HandCrop(depth_mm, 0, 0, np.empty((0, 2), np.int32), cam, np.full(3, np.nan))
 
 
 def _window_camera(cam: Intrinsics, u0: int, u1: int, v0: int, v1: int) -> Intrinsics:
