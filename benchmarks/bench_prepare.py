@@ -1,14 +1,13 @@
 """Prepare throughput against a decode-only pass over the same PNGs.
 
 Renders N synthetic HANDS2017-style frames (handbench.synth, 640x480 16-bit PNGs with a
-background plane and sensor noise; a simple sphere hand if handbench.synth is unavailable),
-then for each worker count W times
+background plane and sensor noise), then for each worker count W times
 
 - decode-only: ``cv2.imread(path, IMREAD_UNCHANGED)`` of every file, W processes, 256 files per
   task (the same pool type and task size as prepare);
 - prepare: :func:`handbench.pipeline.prepare_store` into a fresh store (everything included:
   checks, store creation, workers, writing, finalising), with the HANDS2017 reader's own
-  ``load_depth`` (which also checks the PNG) when available;
+  ``load_depth`` (which also checks the PNG);
 
 and prints frames/s, the ratio prepare / decode-only (target >= 0.80) and the store's bytes per
 frame. The two passes are interleaved and each timing is the best of ``--repeat`` runs; with one
@@ -32,12 +31,15 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from handbench.core.camera import CAMERAS
+from handbench.datasets import hands2017
 from handbench.datasets.base import FrameRecord
 from handbench.pipeline import PrepareConfig, _pool_context, prepare_store
 from handbench.storage.store import DEFAULT_CHUNK_FRAMES
+from handbench.synth import synthesize
+from handbench.synth.writers import write_raw
 
-CAM = CAMERAS["hands2017"]
+RENDERER = "handbench.synth"
+LOADER = "hands2017 reader load_depth (checked PNG decode)"
 
 
 def _decode_chunk(paths: list[str]) -> int:
@@ -62,73 +64,23 @@ def decode_only(paths: list[str], workers: int) -> float:
     return time.perf_counter() - t0
 
 
-def _spheres_hand(rng, n):
-    """Fallback renderer: a palm and five finger spheres in front of a noisy wall."""
-    v, u = np.mgrid[0 : CAM.height, 0 : CAM.width].astype(np.float64)
-    ray = np.stack([(u - CAM.cx) / CAM.fx, (v - CAM.cy) / CAM.fy, np.ones_like(u)], -1)
-    rr = (ray**2).sum(-1)
-    depths, joints = [], []
-    for _ in range(n):
-        palm = np.array([rng.uniform(-80, 80), rng.uniform(-60, 60), rng.uniform(350, 700)])
-        fingers = palm + rng.normal(scale=35, size=(5, 3)) + [0, -60, 0]
-        z = np.full(u.shape, 1400.0) + rng.normal(scale=3, size=u.shape)
-        for c, r in [(palm, 45.0)] + [(f, 11.0) for f in fingers]:
-            b = ray @ c
-            disc = b**2 - rr * (c @ c - r**2)
-            t = (b - np.sqrt(np.maximum(disc, 0))) / rr
-            z = np.where((disc >= 0) & (t < z), t, z)
-        depths.append(np.round(z).astype(np.uint16))
-        joints.append(np.concatenate([[palm], np.linspace(palm, fingers[0], 4)[1:]] * 5)[:21])
-    return np.stack(depths), np.stack(joints)
-
-
-def make_frames(root: Path, n: int, seed: int) -> tuple[list[FrameRecord], str]:
-    """Write ``n`` PNGs under ``root/training/images``; returns records and the renderer name."""
-    try:
-        from handbench.synth import synthesize
-
-        frames = synthesize(n, seed=seed, camera="hands2017")
-        depth, joints, how = frames.depth_mm, frames.joints_mm, "handbench.synth"
-    except Exception as exc:  # the synthetic renderer is optional here
-        depth, joints = _spheres_hand(np.random.default_rng(seed), n)
-        how = f"sphere hand (handbench.synth unavailable: {type(exc).__name__})"
+def make_frames(root: Path, n: int, seed: int) -> list[FrameRecord]:
+    """Write ``n`` synthetic PNGs under ``root/training/images``; returns their records."""
+    frames = synthesize(n, seed=seed, camera="hands2017")
     (root / "training" / "images").mkdir(parents=True)
     records = []
     for k in range(n):
         frame_id = f"training/images/image_D{k + 1:08d}.png"
-        cv2.imwrite(str(root / frame_id), depth[k])
+        cv2.imwrite(str(root / frame_id), frames.depth_mm[k])
         records.append(
             FrameRecord(
                 frame_id=frame_id,
                 subject="1",
                 depth_path=root / frame_id,
-                joints_mm=joints[k].astype(np.float32),
+                joints_mm=frames.joints_mm[k].astype(np.float32),
             )
         )
-    return records, how
-
-
-def corpus_spec():
-    try:
-        from handbench.datasets.hands2017 import SPEC
-
-        return SPEC, "hands2017 reader load_depth (checked PNG decode)"
-    except Exception:
-        from handbench.core.joints import get_layout
-        from handbench.datasets.base import CorpusSpec
-
-        layout = get_layout("bighand21")
-        spec = CorpusSpec(
-            name="hands2017", title="HANDS2017", camera=CAM, layout=layout, eval_layout=layout,
-            splits=("train",), cube_mm=250.0, depth_range_mm=(100.0, 1500.0), citation="",
-            homepage="", download="", expected_tree="", read=None, load_depth=_imread,
-            prepare=None,
-        )  # fmt: skip
-        return spec, "cv2.imread"
-
-
-def _imread(path):
-    return cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    return records
 
 
 def folder_bytes(path: Path) -> int:
@@ -137,9 +89,6 @@ def folder_bytes(path: Path) -> int:
 
 def scaling(work: Path, counts: list[int], workers: int, points: int, seed: int) -> dict:
     """Decode-only and prepare times, and store bytes, for the first n of max(counts) frames."""
-    from handbench.datasets import hands2017
-    from handbench.synth.writers import write_raw
-
     t0 = time.perf_counter()
     root = write_raw("hands2017", work / "h17", frames=max(counts), test_frames=1, seed=seed,
                      workers=workers)  # fmt: skip
@@ -192,12 +141,12 @@ def main() -> None:
     work = Path(tempfile.mkdtemp(prefix="bench_prepare_", dir=args.tmp))
     try:
         t0 = time.perf_counter()
-        records, how = make_frames(work / "raw", args.frames, args.seed)
-        spec, loader = corpus_spec()
+        records = make_frames(work / "raw", args.frames, args.seed)
+        spec = hands2017.SPEC
         png_bytes = sum(r.depth_path.stat().st_size for r in records) / len(records)
-        print(f"{args.frames} frames from {how} in {time.perf_counter() - t0:.1f} s; "
-              f"PNG {png_bytes / 1024:.0f} KB/frame; prepare decodes with {loader}")  # fmt: skip
-        doc.update(renderer=how, loader=loader, png_bytes_per_frame=png_bytes)
+        print(f"{args.frames} frames from {RENDERER} in {time.perf_counter() - t0:.1f} s; "
+              f"PNG {png_bytes / 1024:.0f} KB/frame; prepare decodes with {LOADER}")  # fmt: skip
+        doc.update(renderer=RENDERER, loader=LOADER, png_bytes_per_frame=png_bytes)
         config = PrepareConfig.for_spec(
             spec, "train", center_source="gt", num_points=args.points, sampling=args.sampling
         )

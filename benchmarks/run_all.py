@@ -59,7 +59,7 @@ def machine_info() -> dict:
         "cpu": cpu_model(),
         "cores": os.cpu_count(),
         "python": platform.python_version(),
-        "date_utc": dt.datetime.now(dt.timezone.utc).strftime("%Y-%m-%d %H:%M UTC"),
+        "date_utc": _utc_now(),
         "load_average": [round(x, 2) for x in os.getloadavg()],
     }
     try:
@@ -106,7 +106,12 @@ def run_benchmark(name: str, quick: bool, tmp: Path) -> dict:
     doc = json.loads(out.read_text())
     doc.setdefault("command", shown)
     doc["seconds"] = round(seconds, 1)
+    doc["finished_utc"] = _utc_now()
     return doc
+
+
+def _utc_now() -> str:
+    return dt.datetime.now(dt.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
 
 
 # --- rendering ----------------------------------------------------------------------------------
@@ -189,7 +194,10 @@ def render_inference(doc: dict) -> list[str]:
         "CPU-second of the process (all threads): it does not count time lost to other "
         "processes, nor threads left idle. The path timed is what `predict` runs (the folded "
         "network, in tiles). The paper reports 10.7 ms (regression) and 12.5 ms (detection) "
-        "per frame at N = 1024 on a GTX 1060 GPU; there is no GPU here.",
+        "per frame at N = 1024 on a GTX 1060 GPU; there is no GPU here. On a GPU machine, "
+        "`benchmarks/bench_inference_gpu.py` times the same presets, N and batches on the GPU "
+        "against the GPU's own fp32 matmul rate (one short script; not run "
+        "yet: no GPU machine has been lent to this project's sessions).",
         "",
     ]
     cols = [
@@ -662,8 +670,14 @@ def what_helped(docs: dict[str, dict]) -> list[str]:
         "Evaluation and the renderer were not changed by this work: their figures are their "
         "owners' benchmarks, run here. Preparing: its crop runs on OpenCV kernels (`inRange`, "
         "`findNonZero`, `moments`) on one OpenCV thread, and points are stored with lz4 level 1 "
-        "(`handbench/storage/store.py` gives the codec measurements); the table in section 2 "
-        "is the pipeline as it is now.",
+        "(`handbench/storage/store.py` gives the codec measurements). From 0.78 to 0.83 of the "
+        "decode-only pass at one worker (4.40 -> 4.16-4.23 ms/frame of CPU): the full crop test "
+        "only on the bounding rectangle of the pixels passing the z test (a quarter of the "
+        "cube's window; 236 -> 183 us per crop on 512 decoded frames), depth PNGs through "
+        "`cv2.imread` (0.05 ms/frame less than reading the bytes for `cv2.imdecode`), one Philox "
+        "generator moved from frame to frame (building a generator per frame cost about 60 us "
+        "right after a decode, caches cold), and flat `np.take` gathers for the sampled points "
+        "(50 -> 20 us). The table in section 2 is the pipeline as it is now.",
         "",
     ]
     return lines
@@ -689,6 +703,8 @@ def render_page(docs: dict[str, dict], machine: dict) -> str:
     for name, doc in docs.items():
         if "error" not in doc and "summary" not in doc:
             doc["summary"] = SUMMARIES[name](doc)
+    dates = sorted({d["finished_utc"] for d in docs.values() if "finished_utc" in d})
+    when = " to ".join(dict.fromkeys([dates[0], dates[-1]])) if dates else machine["date_utc"]
     lines = [
         "# Performance",
         "",
@@ -701,7 +717,7 @@ def render_page(docs: dict[str, dict], machine: dict) -> str:
         f"{machine['cpu']}, {machine['cores']} cores ({machine.get('simd', '')}), "
         f"{machine.get('memory_gib', '?')} GiB; Python {machine['python']}, torch "
         f"{machine.get('torch')}, numpy {machine['numpy']}, onnxruntime "
-        f"{machine.get('onnxruntime')}; no GPU; {machine['date_utc']}.",
+        f"{machine.get('onnxruntime')}; no GPU; runs finished {when}.",
         "",
         "## Summary",
         "",
@@ -716,7 +732,8 @@ def render_page(docs: dict[str, dict], machine: dict) -> str:
             continue
         lines += RENDERERS[name](doc)
         if "seconds" in doc:
-            lines += [f"(benchmark wall time {doc['seconds']:.0f} s)", ""]
+            finished = f", finished {doc['finished_utc']}" if "finished_utc" in doc else ""
+            lines += [f"(benchmark wall time {doc['seconds']:.0f} s{finished})", ""]
     lines += what_helped(docs)
     return "\n".join(lines).rstrip() + "\n"
 
@@ -746,6 +763,9 @@ def main() -> None:
             reused = args.reuse / f"{name}.json" if args.reuse else None
             if reused is not None and reused.is_file():
                 docs[name] = json.loads(reused.read_text())
+                # Runs kept before the runner recorded their date: when the file was written.
+                written = dt.datetime.fromtimestamp(reused.stat().st_mtime, dt.timezone.utc)
+                docs[name].setdefault("finished_utc", written.strftime("%Y-%m-%d %H:%M UTC"))
                 print(f"== {name}: reusing {reused}")
             else:
                 docs[name] = run_benchmark(name, args.quick, Path(tmp))

@@ -165,7 +165,8 @@ class HandCrop:
         """``(u, v, d)`` of all cropped pixels, or of ``indices`` into them: int64, int64,
         float64 mm."""
         du, dv, d = self._gather(indices)
-        return du + np.int64(self.u0), dv + np.int64(self.v0), d.astype(np.float64)
+        u, v = np.add(du, self.u0, dtype=np.int64), np.add(dv, self.v0, dtype=np.int64)
+        return u, v, d.astype(np.float64)
 
     def points(self, indices: np.ndarray | None = None) -> np.ndarray:
         """(P, 3) or (len(indices), 3) float64 points in camera mm.
