@@ -13,7 +13,11 @@ Usage:
 
 ``--reuse DIR`` renders from JSON files already in DIR (``<name>.json``) instead of running the
 scripts whose file is there (to re-render, or to combine runs made when the machine was quiet);
-``--keep DIR`` writes them there, with ``machine.json`` (the machine and date of the runs).
+``--keep DIR`` writes them there, with ``machine.json`` (the machine and date of the runs). The
+files behind ``docs/performance.md`` are kept in ``benchmarks/results/``: to add GPU figures, run
+``bench_inference_gpu.py --json inference_gpu.json`` on the GPU machine, put the file there and
+re-render with ``--reuse benchmarks/results``. ``inference_gpu`` runs by default only where
+torch sees a CUDA device.
 """
 
 from __future__ import annotations
@@ -39,7 +43,21 @@ BENCHMARKS: dict[str, tuple[str, list[str], list[str]]] = {
     "loading": ("bench_loading.py", [], ["--quick"]),
     "evaluate": ("bench_evaluate.py", [], ["--frames", "50000", "--repeats", "1"]),
     "render": ("bench_render.py", [], ["--frames", "100"]),
+    "inference_gpu": ("bench_inference_gpu.py", [], ["--quick"]),
 }
+#: Run by default only where a CUDA device is present.
+GPU_BENCHMARKS = ("inference_gpu",)
+
+
+def default_benchmarks() -> list[str]:
+    """Every benchmark, the GPU ones only where torch sees a CUDA device."""
+    try:
+        import torch
+
+        cuda = torch.cuda.is_available()
+    except ModuleNotFoundError:
+        cuda = False
+    return [name for name in BENCHMARKS if cuda or name not in GPU_BENCHMARKS]
 
 
 def cpu_model() -> str:
@@ -194,10 +212,9 @@ def render_inference(doc: dict) -> list[str]:
         "CPU-second of the process (all threads): it does not count time lost to other "
         "processes, nor threads left idle. The path timed is what `predict` runs (the folded "
         "network, in tiles). The paper reports 10.7 ms (regression) and 12.5 ms (detection) "
-        "per frame at N = 1024 on a GTX 1060 GPU; there is no GPU here. On a GPU machine, "
+        "per frame at N = 1024 on a GTX 1060 GPU. On a GPU machine, "
         "`benchmarks/bench_inference_gpu.py` times the same presets, N and batches on the GPU "
-        "against the GPU's own fp32 matmul rate (one short script; not run "
-        "yet: no GPU machine has been lent to this project's sessions).",
+        "against the GPU's own fp32 matmul rate (section 1b, where this page has it).",
         "",
     ]
     cols = [
@@ -683,8 +700,60 @@ def what_helped(docs: dict[str, dict]) -> list[str]:
     return lines
 
 
+def _gpu_headline(doc: dict) -> dict | None:
+    rows = [r for r in doc["rows"] if r["path"] == "folded" and r["preset"] == "paper"]
+    rows = [r for r in rows if r["n"] == 1024]
+    return max(rows, key=lambda r: r["batch"]) if rows else None
+
+
+def _inference_gpu_summary(doc: dict) -> list[dict]:
+    h = _gpu_headline(doc)
+    if h is None:
+        return []
+    return [
+        {
+            "item": f"1. ResPEL inference on the GPU ({doc['device']}; paper, {h['joints']} "
+            f"joints, N=1024, batch {h['batch']})",
+            "figure": f"{h['model_gflops']:,.0f} GFLOP/s ({h['ms_per_frame']:.3f} ms/frame)",
+            "limit": f"the GPU's fp32 matmul {h['matmul_gflops']:,.0f} GFLOP/s",
+            "ratio": f"{h['fraction']:.2f}",
+            "target": "- (paper: 10.7 ms/frame, GTX 1060)",
+            "pass": None,
+        }
+    ]
+
+
+def render_inference_gpu(doc: dict) -> list[str]:
+    lines = [
+        "## 1b. Inference on the GPU",
+        "",
+        f"`{doc['command']}` on {doc['device']} (torch {doc['torch']}); TF32 off, so both the "
+        "model and the matmul it is compared to are full fp32. `folded` is what `predict` runs "
+        "(inference mode); `reference` the layer-by-layer modules, `autocast-bf16` those under "
+        "bfloat16 autocast. Peak MB: `torch.cuda.max_memory_allocated` during the first call.",
+        "",
+    ]
+    cols = ["preset", "path", "N", "batch", "ms/frame", "frames/s", "peak MB", "model GFLOP/s",
+            "matmul GFLOP/s", "fraction"]  # fmt: skip
+    rows = [
+        [r["preset"], r["path"], r["n"], r["batch"], f"{r['ms_per_frame']:.3f}",
+         r["frames_per_s"], r["peak_mb"], r["model_gflops"], r["matmul_gflops"], r["fraction"]]
+        for r in doc["rows"]
+    ]  # fmt: skip
+    lines += _table(cols, rows) + [""]
+    for version, ms in doc["paper_ms_per_frame"].items():
+        ours = [r for r in doc["rows"] if r["version"] == version and r["n"] == 1024]
+        ours = [r for r in ours if r["path"] == "folded" and r["preset"].startswith("paper")]
+        if ours:
+            shown = ", ".join(f"batch {r['batch']}: {r['ms_per_frame']:.3f}" for r in ours)
+            lines.append(f"- {version}, N = 1024: paper {ms} ms/frame (GTX 1060); here {shown} "
+                         "ms/frame.")  # fmt: skip
+    return lines + [""]
+
+
 SUMMARIES = {
     "inference": _inference_summary,
+    "inference_gpu": _inference_gpu_summary,
     "prepare": _prepare_summary,
     "loading": _loading_summary,
     "evaluate": _evaluate_summary,
@@ -692,6 +761,7 @@ SUMMARIES = {
 }
 RENDERERS = {
     "inference": render_inference,
+    "inference_gpu": render_inference_gpu,
     "prepare": render_prepare,
     "loading": render_loading,
     "evaluate": render_evaluate,
@@ -703,6 +773,8 @@ def render_page(docs: dict[str, dict], machine: dict) -> str:
     for name, doc in docs.items():
         if "error" not in doc and "summary" not in doc:
             doc["summary"] = SUMMARIES[name](doc)
+    gpu_doc = docs.get("inference_gpu", {})
+    gpu = f"GPU run: {gpu_doc['device']} (section 1b)" if "device" in gpu_doc else "no GPU"
     dates = sorted({d["finished_utc"] for d in docs.values() if "finished_utc" in d})
     when = " to ".join(dict.fromkeys([dates[0], dates[-1]])) if dates else machine["date_utc"]
     lines = [
@@ -717,7 +789,7 @@ def render_page(docs: dict[str, dict], machine: dict) -> str:
         f"{machine['cpu']}, {machine['cores']} cores ({machine.get('simd', '')}), "
         f"{machine.get('memory_gib', '?')} GiB; Python {machine['python']}, torch "
         f"{machine.get('torch')}, numpy {machine['numpy']}, onnxruntime "
-        f"{machine.get('onnxruntime')}; no GPU; runs finished {when}.",
+        f"{machine.get('onnxruntime')}; {gpu}; runs finished {when}.",
         "",
         "## Summary",
         "",
@@ -741,11 +813,14 @@ def render_page(docs: dict[str, dict], machine: dict) -> str:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="smaller runs of every benchmark")
-    parser.add_argument("--only", nargs="+", choices=list(BENCHMARKS), default=list(BENCHMARKS))
+    parser.add_argument(
+        "--only", nargs="+", choices=list(BENCHMARKS), help="default: all (GPU ones with CUDA)"
+    )
     parser.add_argument("--reuse", type=Path, help="folder of <name>.json files to render from")
     parser.add_argument("--keep", type=Path, help="copy the JSON files into this folder")
     parser.add_argument("--out", type=Path, default=ROOT / "docs" / "performance.md")
     args = parser.parse_args()
+    args.only = args.only or default_benchmarks()
     sys.path.insert(0, str(ROOT))
     from handbench.core.atomic import atomic_write_text
 

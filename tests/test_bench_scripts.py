@@ -33,3 +33,50 @@ def test_gpu_inference_benchmark_runs_on_the_cpu(tmp_path):
         assert r["ms_per_frame"] > 0 and r["matmul_gflops"] > 0 and r["fraction"] > 0
         assert r["frames_per_s"] * r["ms_per_frame"] == pytest.approx(1e3)
     assert doc["device"] == "cpu" and "folded" in proc.stdout
+
+    # run_all renders it as section 1b of docs/performance.md, with a summary row.
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    import run_all
+
+    doc["command"] = "benchmarks/bench_inference_gpu.py"
+    machine = json.loads((ROOT / "benchmarks" / "results" / "machine.json").read_text())
+    page = run_all.render_page({"inference_gpu": doc}, machine)
+    assert "## 1b. Inference on the GPU" in page and "GPU run: cpu (section 1b)" in page
+    assert "| tiny | autocast-bf16 | 64 | 2 |" in page
+    # No paper-preset row at N = 1024 in this small run: no summary row, no paper comparison.
+    assert "1. ResPEL inference on the GPU" not in page
+
+
+def test_run_all_leaves_the_gpu_benchmark_out_without_cuda():
+    import torch
+
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    import run_all
+
+    names = run_all.default_benchmarks()
+    assert ("inference_gpu" in names) == torch.cuda.is_available()
+    assert {"inference", "prepare", "loading", "evaluate", "render"} <= set(names)
+
+
+def test_the_gpu_summary_takes_the_paper_preset_at_1024_points_and_the_largest_batch():
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    import run_all
+
+    def row(batch, ms, path="folded", preset="paper"):
+        return {"preset": preset, "version": "regression", "path": path, "n": 1024,
+                "batch": batch, "joints": 21, "ms_per_frame": ms, "frames_per_s": 1e3 / ms,
+                "first_s": 0.1, "peak_mb": 100.0, "model_gflops": 1000.0 / ms,
+                "matmul_gflops": 5000.0, "fraction": 0.2 / ms}  # fmt: skip
+
+    doc = {"device": "NVIDIA H100", "torch": "2.13.0", "command": "bench_inference_gpu.py",
+           "rows": [row(1, 0.5), row(32, 0.25), row(32, 0.9, path="reference")],
+           "paper_ms_per_frame": {"regression": 10.7, "detection": 12.5}}  # fmt: skip
+    (summary,) = run_all._inference_gpu_summary(doc)
+    assert "batch 32" in summary["item"] and "0.250 ms/frame" in summary["figure"]
+    assert summary["ratio"] == "0.80" and summary["pass"] is None
+    page = run_all.render_page({"inference_gpu": doc}, {"cpu": "x", "cores": 2, "python": "3",
+                                                        "numpy": "2", "date_utc": "d"})  # fmt: skip
+    assert (
+        "- regression, N = 1024: paper 10.7 ms/frame (GTX 1060); here batch 1: 0.500, "
+        "batch 32: 0.250 ms/frame." in page
+    )
