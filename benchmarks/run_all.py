@@ -780,10 +780,11 @@ def render_page(docs: dict[str, dict], machine: dict) -> str:
     lines = [
         "# Performance",
         "",
-        "Written by `benchmarks/run_all.py` from the benchmarks' own measurements; do not "
-        "edit by hand (rerun it). Every figure is compared to a limit measured in the same "
-        "run on the same machine, so the ratios hold on a loaded machine; the load average "
-        "is given with each benchmark (this machine is shared with other jobs).",
+        "Written by `benchmarks/run_all.py` from the benchmarks' own measurements (their JSON "
+        "files are kept in `benchmarks/results/`); do not edit by hand (rerun it). Every "
+        "figure is compared to a limit measured in the same run on the same machine, so the "
+        "ratios hold on a loaded machine; the load average is given with each benchmark (this "
+        "machine is shared with other jobs).",
         "",
         "**Machine**: "
         f"{machine['cpu']}, {machine['cores']} cores ({machine.get('simd', '')}), "
