@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from handbench.core.camera import CAMERAS, Intrinsics, depth_to_points, uvd_to_xyz
+from handbench.core.camera import CAMERAS, Intrinsics, depth_to_points, uvd_to_xyz, xyz_to_uvd
 from handbench.preprocess.crop import (
     center_from_bbox,
     center_from_joints,
@@ -114,6 +114,52 @@ def test_center_from_bbox_rejects_background_in_the_box():
     assert center_from_bbox(depth, bbox, CAM, (1200.0, 1500.0), 250.0) is None
     # A box outside the image.
     assert center_from_bbox(depth, (700.0, 10.0, 20.0, 20.0), CAM, (100.0, 1500.0), 250.0) is None
+
+
+@pytest.mark.parametrize("dtype", [np.uint16, np.float32])  # OpenCV's path, NumPy's
+def test_bbox_centre_stays_on_a_hand_that_covers_few_pixels_of_its_box(dtype):
+    # A 60 x 42 box (2,520 pixels in range) holding 51 hand pixels at 500 mm before a wall at
+    # 1000 mm: the 2nd percentile's position is 50.38, between the last hand pixel and the first
+    # wall pixel. Interpolated (690 mm) it fell in the gap, and the slab [690, 877.5] held
+    # nothing (a NaN centre); the "lower" percentile is the hand's 500 mm.
+    depth = np.full((CAM.height, CAM.width), 1000, dtype=dtype)
+    depth[220:223, 300:317] = 500  # 3 x 17 = 51 pixels
+    got = center_from_bbox(depth, (290.0, 200.0, 60.0, 42.0), CAM, (100.0, 1500.0), 250.0)
+    np.testing.assert_allclose(got, uvd_to_xyz(np.array([308.0, 221.0, 500.0]), CAM))
+
+
+@pytest.mark.parametrize("dataset", ["bighand", "nyu"])
+def test_bbox_centre_on_integer_depths_equals_the_numpy_reference(dataset):
+    # uint16 / uint8 maps take OpenCV kernels (histogram percentile, moments); the same map as
+    # float32 takes the NumPy reference (np.percentile, back-projected mean).
+    cam = CAMERAS[dataset]
+    rng = np.random.default_rng(7)
+    checked = 0
+    for seed in range(4):
+        depth, centres = _scene(cam, seed)
+        depth[rng.random(depth.shape) < 0.02] = 65535  # saturated readings
+        # Boxes around the spheres' images (as a detector's), and anywhere.
+        around = [xyz_to_uvd(c, cam)[:2] for c in centres]
+        anywhere = rng.uniform([-40, -40], [cam.width, cam.height], (20, 2))
+        for u, v in [*around, *anywhere]:
+            w, h = rng.uniform(1, 260, 2)
+            bbox = (u - w / 2, v - h / 2, w, h)
+            for depth_range, cube in [((100.0, 1500.0), 250.0), ((450.0, 700.0), 180.0)]:
+                fast = center_from_bbox(depth, bbox, cam, depth_range, cube)
+                ref = center_from_bbox(depth.astype(np.float32), bbox, cam, depth_range, cube)
+                assert (fast is None) == (ref is None)
+                if ref is not None:
+                    np.testing.assert_allclose(fast, ref, rtol=1e-12, atol=1e-9)
+                    checked += 1
+    assert checked > 60
+    near = rng.integers(0, 256, (cam.height, cam.width)).astype(np.uint8)
+    bbox, depth_range = (100.0, 80.0, 150.0, 120.0), (20.0, 250.0)
+    np.testing.assert_allclose(
+        center_from_bbox(near, bbox, cam, depth_range, 120.0),
+        center_from_bbox(near.astype(np.float64), bbox, cam, depth_range, 120.0),
+        rtol=1e-12,
+        atol=1e-9,
+    )
 
 
 def _scene(cam, seed):
