@@ -451,11 +451,9 @@ def _bbox_centre_integer(
 ) -> np.ndarray | None:
     """:func:`center_from_bbox` for integer depths on OpenCV kernels (the same centre, tested).
 
-    Integer depths make each depth test one ``inRange`` with integer bounds, the percentile a
-    look-up in the histogram of the box's depths (``calcHist``, one bin per mm), and the 3D
-    centre of mass the depth-weighted image moments of the slab (as in :func:`crop_pixels`).
-    Measured on 300 synthetic HANDS2017 test frames: 0.16 ms per box, against 0.72 ms for the
-    NumPy version.
+    Integer depths make each depth test one ``inRange`` with integer bounds, the percentile one
+    ``np.partition``, and the 3D centre of mass the depth-weighted image moments of the slab
+    (as in :func:`crop_pixels`), with no float copy of the box and no back-projection.
     """
     import cv2
 
@@ -464,15 +462,12 @@ def _bbox_centre_integer(
     lo, hi = max(math.ceil(near), 1), min(math.floor(far), top)  # 0 means no data
     if lo > hi:
         return None
-    in_range = cv2.inRange(window, lo, hi)
-    count = cv2.countNonZero(in_range)
-    if count == 0:
+    depths = window[cv2.inRange(window, lo, hi) != 0]
+    if depths.size == 0:
         return None
-    hist = cv2.calcHist([window], [0], in_range, [hi - lo + 1], [lo, hi + 1])
-    below = np.cumsum(hist.ravel().astype(np.int64))  # below[k]: depths <= lo + k
     # np.percentile's "lower" method: the order statistic at floor((n - 1) q).
-    k = math.floor((count - 1) * (BBOX_NEAR_PERCENTILE / 100.0))
-    d_ref = lo + int(np.searchsorted(below, k, side="right"))
+    k = math.floor((depths.size - 1) * (BBOX_NEAR_PERCENTILE / 100.0))
+    d_ref = int(np.partition(depths, k)[k])
     # Integers: d - d_ref <= slab_mm  <=>  d <= d_ref + floor(slab_mm).
     s_lo, s_hi = d_ref, min(d_ref + math.floor(slab_mm), hi)
     mask = cv2.inRange(window, s_lo, s_hi)
