@@ -1,13 +1,16 @@
 """Prepare throughput against a decode-only pass over the same PNGs.
 
-Renders N synthetic HANDS2017-style frames (handbench.synth, 640x480 16-bit PNGs with a
-background plane and sensor noise), then for each worker count W times
+Writes N synthetic HANDS2017 training frames and N test frames in the dataset's raw layout
+(``handbench.synth.write_raw``: 640x480 16-bit PNGs with a background plane and sensor noise,
+the annotations, the test split's ``BoundingBox.txt``), then, for the training split with
+ground-truth centres (what training stores use) and the test split with bounding-box centres
+(the challenge's protocol), for each worker count W times
 
 - decode-only: ``cv2.imread(path, IMREAD_UNCHANGED)`` of every file, W processes, 256 files per
   task (the same pool type and task size as prepare);
-- prepare: :func:`handbench.pipeline.prepare_store` into a fresh store (everything included:
-  checks, store creation, workers, writing, finalising), with the HANDS2017 reader's own
-  ``load_depth`` (which also checks the PNG);
+- prepare: :func:`handbench.pipeline.prepare_store` of the reader's records into a fresh store
+  (everything included: checks, store creation, workers, writing, finalising), with the
+  HANDS2017 reader's own ``load_depth`` (which also checks the PNG);
 
 and prints frames/s, the ratio prepare / decode-only (target >= 0.80) and the store's bytes per
 frame. The two passes are interleaved and each timing is the best of ``--repeat`` runs; with one
@@ -29,17 +32,16 @@ from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import cv2
-import numpy as np
 
 from handbench.datasets import hands2017
-from handbench.datasets.base import FrameRecord
 from handbench.pipeline import PrepareConfig, _pool_context, prepare_store
 from handbench.storage.store import DEFAULT_CHUNK_FRAMES
-from handbench.synth import synthesize
 from handbench.synth.writers import write_raw
 
-RENDERER = "handbench.synth"
+RENDERER = "handbench.synth.write_raw('hands2017')"
 LOADER = "hands2017 reader load_depth (checked PNG decode)"
+#: (split, centre source) measured: training stores, and the test split as the challenge crops it.
+SPLITS = (("train", "gt"), ("test", "bbox"))
 
 
 def _decode_chunk(paths: list[str]) -> int:
@@ -62,25 +64,6 @@ def decode_only(paths: list[str], workers: int) -> float:
         with ProcessPoolExecutor(workers, mp_context=_pool_context()) as pool:
             list(pool.map(_decode_chunk, tasks))
     return time.perf_counter() - t0
-
-
-def make_frames(root: Path, n: int, seed: int) -> list[FrameRecord]:
-    """Write ``n`` synthetic PNGs under ``root/training/images``; returns their records."""
-    frames = synthesize(n, seed=seed, camera="hands2017")
-    (root / "training" / "images").mkdir(parents=True)
-    records = []
-    for k in range(n):
-        frame_id = f"training/images/image_D{k + 1:08d}.png"
-        cv2.imwrite(str(root / frame_id), frames.depth_mm[k])
-        records.append(
-            FrameRecord(
-                frame_id=frame_id,
-                subject="1",
-                depth_path=root / frame_id,
-                joints_mm=frames.joints_mm[k].astype(np.float32),
-            )
-        )
-    return records
 
 
 def folder_bytes(path: Path) -> int:
@@ -121,6 +104,39 @@ def scaling(work: Path, counts: list[int], workers: int, points: int, seed: int)
     return {"workers": workers, "points": points, "render_s": render_s, "rows": rows}
 
 
+def throughput(records, spec, config, args, work: Path) -> tuple[list[dict], dict, float]:
+    """Decode-only and prepare, interleaved, best of ``args.repeat``, per worker count.
+
+    Returns the rows, the 1-worker CPU times (s) and the last store's bytes per frame.
+    """
+    paths = [str(r.depth_path) for r in records]
+    n = len(records)
+    print(f"{'workers':>7} {'decode fr/s':>12} {'prepare fr/s':>13} {'ratio':>6}  target 0.80")
+    rows, cpu = [], {}
+    for workers in args.workers:
+        t_dec = t_prep = float("inf")
+        for r in range(args.repeat):
+            c0, t0 = time.process_time(), time.perf_counter()
+            decode_only(paths, workers)
+            c1, t1 = time.process_time(), time.perf_counter()
+            out = work / f"store-w{workers}-{r}.zarr"
+            prepare_store(records, spec, out, config, workers=workers, progress=False,
+                          chunk_frames=args.chunk_frames)  # fmt: skip
+            c2, t2 = time.process_time(), time.perf_counter()
+            t_dec, t_prep = min(t_dec, t1 - t0), min(t_prep, t2 - t1)
+            if workers == 1:  # CPU time: robust to other processes on the machine
+                cpu["decode"] = min(cpu.get("decode", 1e9), c1 - c0)
+                cpu["prepare"] = min(cpu.get("prepare", 1e9), c2 - c1)
+        print(f"{workers:>7} {n / t_dec:>12.1f} {n / t_prep:>13.1f} {t_dec / t_prep:>6.2f}")
+        rows.append({"workers": workers, "decode_fps": n / t_dec, "prepare_fps": n / t_prep,
+                     "ratio": t_dec / t_prep})  # fmt: skip
+    if cpu:
+        print(f"1 worker CPU time: decode {cpu['decode'] / n * 1e3:.2f} ms/frame, prepare "
+              f"{cpu['prepare'] / n * 1e3:.2f} ms/frame, ratio "
+              f"{cpu['decode'] / cpu['prepare']:.2f}")  # fmt: skip
+    return rows, cpu, folder_bytes(out) / n
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--frames", type=int, default=1024)
@@ -141,55 +157,28 @@ def main() -> None:
     work = Path(tempfile.mkdtemp(prefix="bench_prepare_", dir=args.tmp))
     try:
         t0 = time.perf_counter()
-        records = make_frames(work / "raw", args.frames, args.seed)
+        root = write_raw("hands2017", work / "raw", frames=args.frames, test_frames=args.frames,
+                         seed=args.seed, workers=2, progress=False)  # fmt: skip
         spec = hands2017.SPEC
-        png_bytes = sum(r.depth_path.stat().st_size for r in records) / len(records)
-        print(f"{args.frames} frames from {RENDERER} in {time.perf_counter() - t0:.1f} s; "
-              f"PNG {png_bytes / 1024:.0f} KB/frame; prepare decodes with {LOADER}")  # fmt: skip
-        doc.update(renderer=RENDERER, loader=LOADER, png_bytes_per_frame=png_bytes)
-        config = PrepareConfig.for_spec(
-            spec, "train", center_source="gt", num_points=args.points, sampling=args.sampling
-        )
-        paths = [str(r.depth_path) for r in records]
-        print(f"{'workers':>7} {'decode fr/s':>12} {'prepare fr/s':>13} {'ratio':>6}  target 0.80")
-        cpu = {}
-        for workers in args.workers:
-            # Interleaved, best of --repeat each: the machine may be shared.
-            t_dec = t_prep = float("inf")
-            for r in range(args.repeat):
-                c0, t0 = time.process_time(), time.perf_counter()
-                decode_only(paths, workers)
-                c1, t1 = time.process_time(), time.perf_counter()
-                out = work / f"store-w{workers}-{r}.zarr"
-                prepare_store(
-                    records,
-                    spec,
-                    out,
-                    config,
-                    workers=workers,
-                    progress=False,
-                    chunk_frames=args.chunk_frames,
-                )
-                c2, t2 = time.process_time(), time.perf_counter()
-                t_dec, t_prep = min(t_dec, t1 - t0), min(t_prep, t2 - t1)
-                if workers == 1:  # CPU time: robust to other processes on the machine
-                    cpu["decode"] = min(cpu.get("decode", 1e9), c1 - c0)
-                    cpu["prepare"] = min(cpu.get("prepare", 1e9), c2 - c1)
-            n = len(records)
-            print(f"{workers:>7} {n / t_dec:>12.1f} {n / t_prep:>13.1f} {t_dec / t_prep:>6.2f}")
-            row = {"workers": workers, "decode_fps": n / t_dec, "prepare_fps": n / t_prep,
-                   "ratio": t_dec / t_prep}  # fmt: skip
-            doc["throughput"].append(row)
-        if cpu:
-            n = len(records)
-            print(f"1 worker CPU time: decode {cpu['decode'] / n * 1e3:.2f} ms/frame, prepare "
-                  f"{cpu['prepare'] / n * 1e3:.2f} ms/frame, ratio "
-                  f"{cpu['decode'] / cpu['prepare']:.2f}")  # fmt: skip
-        size = folder_bytes(out)
-        raw = args.points * 3 * 4
-        print(f"store: {size / len(records) / 1024:.1f} KB/frame ({size / len(records):.0f} "
-              f"bytes; the raw float32 points alone are {raw} bytes)")  # fmt: skip
-        doc.update(bytes_per_frame=size / len(records), raw_points_bytes=raw, cpu_s=cpu)
+        print(f"{args.frames} training + {args.frames} test frames from {RENDERER} in "
+              f"{time.perf_counter() - t0:.1f} s; prepare decodes with {LOADER}")  # fmt: skip
+        doc.update(renderer=RENDERER, loader=LOADER, cpu_s={})
+        for split, source in SPLITS:
+            records = list(hands2017.read(root, split))
+            config = PrepareConfig.for_spec(
+                spec, split, center_source=source, num_points=args.points, sampling=args.sampling
+            )
+            png = sum(r.depth_path.stat().st_size for r in records) / len(records)
+            print(f"\n{split} split, {source} centres ({len(records)} frames, PNG "
+                  f"{png / 1024:.0f} KB/frame)")  # fmt: skip
+            rows, cpu, size = throughput(records, spec, config, args, work / split)
+            doc["throughput"] += [{"split": split, "center_source": source, **r} for r in rows]
+            doc["cpu_s"][split] = cpu
+            if split == "train":
+                raw = args.points * 3 * 4
+                print(f"store: {size / 1024:.1f} KB/frame ({size:.0f} bytes; the raw float32 "
+                      f"points alone are {raw} bytes)")  # fmt: skip
+                doc.update(bytes_per_frame=size, raw_points_bytes=raw, png_bytes_per_frame=png)
         if args.scaling:
             doc["scaling"] = scaling(work, args.scaling, args.scaling_workers, args.points,
                                      args.seed)  # fmt: skip

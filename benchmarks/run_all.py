@@ -365,7 +365,8 @@ def _prepare_summary(doc: dict) -> list[dict]:
     for r in doc.get("throughput", []):
         rows.append(
             {
-                "item": f"2. Prepare throughput, {r['workers']} worker(s), {doc['frames']} frames",
+                "item": f"2. Prepare throughput, {_split_label(r)}, {r['workers']} worker(s), "
+                f"{doc['frames']} frames",
                 "figure": f"{r['prepare_fps']:.1f} frames/s",
                 "limit": f"decode-only pass {r['decode_fps']:.1f} frames/s",
                 "ratio": f"{r['ratio']:.3f}",
@@ -393,6 +394,12 @@ def _prepare_summary(doc: dict) -> list[dict]:
     return rows
 
 
+def _split_label(row: dict) -> str:
+    # Runs kept before the test split was measured have training frames only.
+    split, source = row.get("split", "train"), row.get("center_source", "gt")
+    return f"{split} split ({source} centres)"
+
+
 def render_prepare(doc: dict) -> list[str]:
     lines = [
         "## 2. Preparing",
@@ -403,19 +410,21 @@ def render_prepare(doc: dict) -> list[str]:
     ]
     if doc.get("throughput"):
         lines += [
-            f"Throughput against a decode-only pass over the same {doc['frames']} PNGs "
+            f"Throughput against a decode-only pass over the same {doc['frames']} PNGs of each "
+            "split "
             f"({doc.get('renderer', '')}; prepare decodes with {doc.get('loader', '')}; "
             "best of the repeats):",
             "",
         ]
-        cols = ["workers", "decode-only frames/s", "prepare frames/s", "ratio"]
+        cols = ["frames", "workers", "decode-only frames/s", "prepare frames/s", "ratio"]
         lines += _table(
             cols,
             [
-                [r["workers"], r["decode_fps"], r["prepare_fps"], f"{r['ratio']:.3f}"]
+                [_split_label(r), r["workers"], r["decode_fps"], r["prepare_fps"],
+                 f"{r['ratio']:.3f}"]
                 for r in doc["throughput"]
             ],
-        ) + [""]
+        ) + [""]  # fmt: skip
         if doc.get("bytes_per_frame"):
             lines += [
                 f"Store: {doc['bytes_per_frame']:,.0f} bytes/frame "
