@@ -72,6 +72,9 @@ from handbench.preprocess.viewnorm import NORM_SCALE_MM, normalise
 from handbench.storage import store as st
 
 ON_ERROR = ("raise", "skip")
+#: The per-frame generators (:func:`frame_rng`), recorded in a store: a store begun with other
+#: generators (an earlier handbench) is not resumed, which would mix two samplings in it.
+SAMPLER = "philox key=SeedSequence(seed) counter=(0,0,frame,0)"
 #: The reason recorded for a frame a centre file marks ``invalid``.
 INVALID_CENTER_REASON = "the centre file marks this frame invalid"
 
@@ -745,6 +748,7 @@ def _store_attrs(records, spec, config, inputs_hash) -> dict:
     return {
         "handbench_store": st.STORE_FORMAT,
         "version": __version__,
+        "sampler": SAMPLER,
         "dataset": config.dataset,
         "split": config.split,
         "layout": spec.layout.name,
@@ -800,10 +804,17 @@ def _check_existing(out: Path, attrs: dict, config: PrepareConfig, inputs_hash: 
             f"{out} was prepared from different input frames (annotations, frame list or "
             "centres changed); rerun with --overwrite to replace it, or choose another --out"
         )
-    if not attrs.get("complete") and attrs.get("version") != __version__:
+    if attrs.get("complete"):
+        return
+    if attrs.get("version") != __version__:
         raise HandbenchError(
             f"{out} was started by handbench {attrs.get('version')}, this is {__version__}; "
             "rerun with --overwrite to prepare it again with this version"
+        )
+    if attrs.get("sampler") != SAMPLER:
+        raise HandbenchError(
+            f"{out} was started by an earlier handbench that sampled points with another "
+            "generator; rerun with --overwrite to prepare it again with this version"
         )
 
 

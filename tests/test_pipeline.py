@@ -450,6 +450,30 @@ def test_config_mismatch_and_overwrite(corpus, tmp_path):
         run(changed, out, config(num_points=32))
 
 
+@pytest.mark.parametrize(
+    "attr, older, message",
+    [
+        ("version", "0.0.1", "was started by handbench 0.0.1"),
+        ("sampler", "sfc64 SeedSequence([seed, frame])", "sampled points with another generator"),
+    ],
+)
+def test_an_incomplete_store_begun_by_an_earlier_handbench_is_not_resumed(
+    corpus, tmp_path, attr, older, message
+):
+    import zarr
+
+    records = read_records(corpus)
+    out = run(records, tmp_path / "s.zarr", shard=(1, 2))  # incomplete until shard 0 runs
+    zarr.open_group(str(out), mode="r+").update_attributes({attr: older})
+    with pytest.raises(HandbenchError, match=message) as err:
+        run(records, out, shard=(0, 2))
+    assert "--overwrite" in str(err.value)
+    # A complete store is never resumed: what began it does not matter.
+    done = run(records, tmp_path / "done.zarr")
+    zarr.open_group(str(done), mode="r+").update_attributes({attr: older})
+    run(records, done)
+
+
 # --- shards -------------------------------------------------------------------------------------
 
 
