@@ -697,13 +697,19 @@ def what_helped(docs: dict[str, dict]) -> list[str]:
         "owners' benchmarks, run here. Preparing: its crop runs on OpenCV kernels (`inRange`, "
         "`findNonZero`, `moments`) on one OpenCV thread, and points are stored with lz4 level 1 "
         "(`handbench/storage/store.py` gives the codec measurements). From 0.78 to 0.83 of the "
-        "decode-only pass at one worker (4.40 -> 4.16-4.23 ms/frame of CPU): the full crop test "
+        "decode-only pass at one worker on the benchmark's earlier frames (rendered by "
+        "`synthesize`, written by `cv2.imwrite`; 4.40 -> 4.16-4.23 ms/frame of CPU; the frames "
+        "of `write_raw` measured now decode a little faster, hence the lower ratios above): the "
+        "full crop test "
         "only on the bounding rectangle of the pixels passing the z test (a quarter of the "
         "cube's window; 236 -> 183 us per crop on 512 decoded frames), depth PNGs through "
         "`cv2.imread` (0.05 ms/frame less than reading the bytes for `cv2.imdecode`), one Philox "
         "generator moved from frame to frame (building a generator per frame cost about 60 us "
         "right after a decode, caches cold), and flat `np.take` gathers for the sampled points "
-        "(50 -> 20 us). The table in section 2 is the pipeline as it is now.",
+        "(50 -> 20 us). Box centres (the test split) on OpenCV kernels and `np.partition`: "
+        "0.72 -> 0.11 ms per box (300 synthetic test frames), the test split's ratio at one "
+        "worker 0.70 -> 0.80 (400 frames, CPU time). The table in section 2 is the pipeline as "
+        "it is now.",
         "",
     ]
     return lines

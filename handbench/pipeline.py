@@ -239,20 +239,23 @@ class _FrameRngs:
 
     def __init__(self, seed: int):
         _check_rng_args(seed, 0)
-        self._key = _philox_key(int(seed))
-        self._bit_generator = np.random.Philox(key=self._key)
+        key = _philox_key(int(seed))
+        self._bit_generator = np.random.Philox(key=key)
         self._generator = np.random.Generator(self._bit_generator)
-
-    def __call__(self, frame_index: int) -> np.random.Generator:
-        _check_rng_args(0, frame_index)
-        self._bit_generator.state = {
+        self._counter = np.zeros(4, np.uint64)
+        self._state = {  # the setter copies it: one dict for every frame
             "bit_generator": "Philox",
-            "state": {"counter": np.array([0, 0, frame_index, 0], np.uint64), "key": self._key},
+            "state": {"counter": self._counter, "key": key},
             "buffer": np.zeros(4, np.uint64),
             "buffer_pos": 4,  # the buffer is empty: the next draw computes a block
             "has_uint32": 0,
             "uinteger": 0,
         }
+
+    def __call__(self, frame_index: int) -> np.random.Generator:
+        _check_rng_args(0, frame_index)
+        self._counter[2] = frame_index
+        self._bit_generator.state = self._state
         return self._generator
 
 
