@@ -190,6 +190,23 @@ def test_prepare_killed_at_a_point_resumes_to_the_same_store(raw, reference, tmp
     assert_same_store(reference, out)
 
 
+def _sigkill_when(proc: subprocess.Popen, ready, timeout_s: float = 60.0) -> None:
+    """SIGKILL ``proc`` once ``ready()`` holds; it must stay alive until then."""
+    try:
+        deadline = time.monotonic() + timeout_s
+        while not ready():
+            assert proc.poll() is None, proc.stderr.read()
+            assert time.monotonic() < deadline
+            time.sleep(0.005)
+        proc.send_signal(signal.SIGKILL)
+        assert proc.wait(timeout=30) == -signal.SIGKILL
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+        proc.stderr.close()
+
+
 def test_prepare_killed_from_outside_then_resumed(raw, reference, tmp_path):
     """A SIGKILL from another process, at an arbitrary moment after the first chunk."""
     out = tmp_path / "outside.zarr"
@@ -202,19 +219,7 @@ def test_prepare_killed_from_outside_then_resumed(raw, reference, tmp_path):
         stdout=subprocess.DEVNULL,
         stderr=subprocess.PIPE,
     )
-    try:
-        deadline = time.monotonic() + 60
-        while not (out / "done/c/0").exists():
-            assert proc.poll() is None, proc.stderr.read()
-            assert time.monotonic() < deadline
-            time.sleep(0.005)
-        proc.send_signal(signal.SIGKILL)
-        assert proc.wait(timeout=30) == -signal.SIGKILL
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
-        proc.stderr.close()
+    _sigkill_when(proc, lambda: (out / "done/c/0").exists())
     with pytest.raises(HandbenchError, match="incomplete"):
         open_prepared(out)
     handbench(*args)
@@ -259,19 +264,7 @@ def test_killing_the_parent_of_two_workers_stops_them_and_the_rerun_finishes(
         stdout=subprocess.DEVNULL,
         stderr=subprocess.PIPE,
     )
-    try:
-        deadline = time.monotonic() + 60
-        while not ((out / "done/c/0").exists() and len(list(pids.iterdir())) == 2):
-            assert proc.poll() is None, proc.stderr.read()
-            assert time.monotonic() < deadline
-            time.sleep(0.005)
-        proc.send_signal(signal.SIGKILL)
-        assert proc.wait(timeout=30) == -signal.SIGKILL
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
-        proc.stderr.close()
+    _sigkill_when(proc, lambda: (out / "done/c/0").exists() and len(list(pids.iterdir())) == 2)
     workers = [int(p.name) for p in pids.iterdir()]
     deadline = time.monotonic() + 20
     while any(_running(pid) for pid in workers) and time.monotonic() < deadline:
