@@ -324,17 +324,26 @@ def crop_pixels(
     if found is None:
         return _empty_crop(depth_mm, cam)
     uv = found.reshape(-1, 2)
-    # The centroid from the depth-weighted image moments of the crop (exact sums in float64):
-    # x = (u - cx) d / fx is linear in the column, so the sum of x over the crop is
-    # (m10 + (u0 - cx) m00) / fx with m00 = sum d, m10 = sum u d (rectangle columns).
+    centroid = _masked_centroid(window, mask, u0, v0, cam, len(uv))
+    return HandCrop(depth_mm, u0, v0, uv, cam, centroid)
+
+
+def _masked_centroid(window, mask, u0: int, v0: int, cam: Intrinsics, count: int) -> np.ndarray:
+    """(3,) mean point (camera mm) of the ``count`` pixels of ``mask`` in ``window``.
+
+    From the depth-weighted image moments (exact sums in float64): x = (u - cx) d / fx is linear
+    in the column, so the sum of x is (m10 + (u0 - cx) m00) / fx with m00 = sum d and
+    m10 = sum u d over the window's columns u; likewise y.
+    """
+    import cv2
+
     m = cv2.moments(cv2.bitwise_and(window, window, mask=mask))
     sums = [
         (m["m10"] + (u0 - cam.cx) * m["m00"]) / cam.fx,
         (m["m01"] + (v0 - cam.cy) * m["m00"]) / cam.fy,
         m["m00"],
     ]
-    centroid = np.array(sums) / len(uv)
-    return HandCrop(depth_mm, u0, v0, uv, cam, centroid)
+    return np.array(sums) / count
 
 
 def _empty_crop(depth_mm: np.ndarray, cam: Intrinsics) -> HandCrop:
@@ -471,11 +480,4 @@ def _bbox_centre_integer(
     # Integers: d - d_ref <= slab_mm  <=>  d <= d_ref + floor(slab_mm).
     s_lo, s_hi = d_ref, min(d_ref + math.floor(slab_mm), hi)
     mask = cv2.inRange(window, s_lo, s_hi)
-    m = cv2.moments(cv2.bitwise_and(window, window, mask=mask))
-    n = cv2.countNonZero(mask)
-    sums = [
-        (m["m10"] + (u0 - cam.cx) * m["m00"]) / cam.fx,
-        (m["m01"] + (v0 - cam.cy) * m["m00"]) / cam.fy,
-        m["m00"],
-    ]
-    return np.array(sums) / n
+    return _masked_centroid(window, mask, u0, v0, cam, cv2.countNonZero(mask))
