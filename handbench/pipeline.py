@@ -224,17 +224,15 @@ def frame_rng(seed: int, frame_index: int) -> np.random.Generator:
     per frame, so a store does not depend on the number of workers, the order chunks finish
     in, sharding or interruptions, and any frame can be prepared again on its own.
     """
-    _check_rng_args(seed, frame_index)
-    counter = np.array([0, 0, int(frame_index), 0], np.uint64)
-    return np.random.Generator(np.random.Philox(key=_philox_key(int(seed)), counter=counter))
+    return _FrameRngs(seed)(frame_index)
 
 
 class _FrameRngs:
-    """:func:`frame_rng` for the frames of a chunk: one generator, moved to each frame's stream.
+    """The generators of :func:`frame_rng`, one Philox moved from frame to frame.
 
-    Gives the same draws as ``frame_rng(seed, k)`` (tested) without building a bit generator per
-    frame, which cost 60 us per frame right after a PNG decode (caches cold); a generator it
-    returns is valid until the next call.
+    The pipeline keeps one per chunk: building a bit generator per frame cost 60 us right after
+    a PNG decode (caches cold). A generator it returns is valid until the next call; each call
+    starts the frame's stream afresh (tested).
     """
 
     def __init__(self, seed: int):
@@ -254,7 +252,7 @@ class _FrameRngs:
 
     def __call__(self, frame_index: int) -> np.random.Generator:
         _check_rng_args(0, frame_index)
-        self._counter[2] = frame_index
+        self._counter[2] = int(frame_index)
         self._bit_generator.state = self._state
         return self._generator
 

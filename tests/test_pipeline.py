@@ -272,17 +272,20 @@ def test_frame_rng_is_keyed_by_seed_and_index():
         frame_rng(-1, 0)
 
 
-def test_the_chunk_generators_draw_what_frame_rng_draws():
+def test_the_chunk_generators_and_frame_rng_draw_the_documented_philox_streams():
     from handbench.pipeline import _FrameRngs
 
+    def draws(gen):
+        return gen.random(7), gen.choice(10_000, 300, replace=False), gen.integers(0, 9, 3)
+
+    key = np.random.SeedSequence(3).generate_state(2, np.uint64)
     rngs = _FrameRngs(3)
     for k in (5, 0, 2**64 - 1, 5):  # revisiting 5: each call restarts the frame's stream
-        gen = rngs(k)
-        got = gen.random(7), gen.choice(10_000, 300, replace=False), gen.integers(0, 9, 3)
-        ref = frame_rng(3, k)
-        want = ref.random(7), ref.choice(10_000, 300, replace=False), ref.integers(0, 9, 3)
-        for a, b in zip(got, want, strict=True):
-            np.testing.assert_array_equal(a, b)
+        counter = np.array([0, 0, k, 0], np.uint64)
+        want = draws(np.random.Generator(np.random.Philox(key=key, counter=counter)))
+        for got in (draws(rngs(k)), draws(frame_rng(3, k))):
+            for a, b in zip(got, want, strict=True):
+                np.testing.assert_array_equal(a, b)
 
 
 def test_float_depth_takes_the_reference_crop_with_the_same_result():
