@@ -456,7 +456,7 @@ def _init_worker(job: _Job, parent_pid: int) -> None:
 
     global _WORKER_JOB, _WORKER_ARRAYS
     _WORKER_JOB = job
-    _WORKER_ARRAYS = _open_arrays(job.store)
+    _WORKER_ARRAYS = st.open_frame_arrays(job.store)
     cv2.setNumThreads(1)  # see _opencv_single_threaded
     threading.Thread(target=_exit_without, args=(parent_pid, os.getppid()), daemon=True).start()
 
@@ -491,11 +491,6 @@ def _opencv_single_threaded():
         yield
     finally:
         cv2.setNumThreads(before)
-
-
-def _open_arrays(store: str) -> dict:
-    group = st._open_group(Path(store), mode="r+")
-    return {name: group[name] for name in st.FRAME_ARRAYS}
 
 
 def _process_chunk(job, chunk, start, records, centers, arrays=None) -> _ChunkResult:
@@ -1021,7 +1016,7 @@ def _run_chunks(job, group, records, centers, todo, chunk, workers, progress, to
 
     try:
         if workers == 1 or len(todo) <= 1:
-            arrays = _open_arrays(job.store)
+            arrays = st.open_frame_arrays(job.store)
             with _opencv_single_threaded():
                 for c in todo:
                     finish(_process_chunk(job, *task(c), arrays=arrays))

@@ -70,6 +70,7 @@ def build_store(path, *, chunk=4, skip=(3,), complete=True, num_frames=F):
         attrs=attrs,
         chunk_frames=chunk,
     )
+    arrays = st.open_frame_arrays(path)  # as the pipeline writes
     for c, start in enumerate(range(0, num_frames, chunk)):
         n = min(chunk, num_frames - start)
         out = {
@@ -90,7 +91,7 @@ def build_store(path, *, chunk=4, skip=(3,), complete=True, num_frames=F):
             out["center_mm"][k] = out["ref_center_mm"][k] = centroid[i]
             out["center_source"][k], out["num_cropped"][k], out["valid"][k] = 3, 500 + i, True
         out["skip_reason"] = np.array(reasons, dtype=object)
-        st.write_frames(group, start, out)
+        st.write_frames(arrays, start, out)
         if complete or c == 0:
             st.mark_done(group, c)
     if complete:
@@ -183,6 +184,18 @@ def test_points_are_sharded_for_single_frame_reads(tmp_path):
     np.testing.assert_allclose(
         store.to_camera(37, store.points[37]), truth.points_mm[37], atol=1e-3
     )
+
+
+def test_a_chunk_of_skipped_frames_is_written_too(tmp_path):
+    # Frames 4-7 (the second chunk) all skipped: their chunk holds only fill values, which
+    # zarr's default would leave out; open_frame_arrays writes it (no check of the values).
+    path = tmp_path / "s.zarr"
+    build_store(path, chunk=4, skip=(4, 5, 6, 7), num_frames=8)
+    assert (path / "points" / "c" / "1" / "0" / "0").is_file()
+    assert (path / "valid" / "c" / "1").is_file()
+    store = open_prepared(path)
+    assert not store.valid[4:].any() and store.valid[:4].all()
+    assert np.isnan(store.points[4:]).all()
 
 
 def test_open_errors(tmp_path, built):

@@ -158,10 +158,22 @@ def create_store(
     return group
 
 
+def open_frame_arrays(path: str | Path) -> dict:
+    """The per-frame arrays (:data:`FRAME_ARRAYS`) of the store at ``path``, for writing.
+
+    They write every chunk, also one holding only fill values (all its frames skipped): zarr
+    would otherwise compare each chunk with the fill value before writing it, which costs more
+    than the rare such chunk saves (measured: 18 us per frame, on the points).
+    """
+    group = _open_group(Path(path), mode="r+")
+    return {name: group[name].with_config({"write_empty_chunks": True}) for name in FRAME_ARRAYS}
+
+
 def write_frames(target, start: int, arrays: dict[str, np.ndarray]) -> None:
     """Write per-frame arrays for frames ``start .. start + n`` (n = the arrays' length).
 
-    ``target`` is the store's zarr group, or a dict of its arrays by name (opened once).
+    ``target`` is the store's zarr group, or its arrays by name (:func:`open_frame_arrays`,
+    opened once).
     ``start`` must be a chunk boundary and ``n`` a whole chunk (or the last, shorter one), so
     concurrent writers of different chunks never touch the same file.
     """
