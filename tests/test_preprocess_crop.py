@@ -130,8 +130,9 @@ def test_bbox_centre_stays_on_a_hand_that_covers_few_pixels_of_its_box(dtype):
 
 @pytest.mark.parametrize("dataset", ["bighand", "nyu"])
 def test_bbox_centre_on_integer_depths_equals_the_numpy_reference(dataset):
-    # uint16 / uint8 maps take OpenCV kernels (histogram percentile, moments); the same map as
-    # float32 takes the NumPy reference (np.percentile, back-projected mean).
+    # uint16 / uint8 maps take OpenCV kernels (a partition of the depths shifted by the near
+    # limit, moments); the same map as float32 takes the NumPy reference (np.percentile,
+    # back-projected mean). The last range keeps every depth but 0, the saturated ones too.
     cam = CAMERAS[dataset]
     rng = np.random.default_rng(7)
     checked = 0
@@ -144,7 +145,8 @@ def test_bbox_centre_on_integer_depths_equals_the_numpy_reference(dataset):
         for u, v in [*around, *anywhere]:
             w, h = rng.uniform(1, 260, 2)
             bbox = (u - w / 2, v - h / 2, w, h)
-            for depth_range, cube in [((100.0, 1500.0), 250.0), ((450.0, 700.0), 180.0)]:
+            ranges = [((100.0, 1500.0), 250.0), ((450.0, 700.0), 180.0), ((1.0, 7e4), 250.0)]
+            for depth_range, cube in ranges:
                 fast = center_from_bbox(depth, bbox, cam, depth_range, cube)
                 ref = center_from_bbox(depth.astype(np.float32), bbox, cam, depth_range, cube)
                 assert (fast is None) == (ref is None)

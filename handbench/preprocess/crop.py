@@ -201,17 +201,20 @@ class HandCrop:
 class _Slopes:
     """Per-camera tables for :func:`crop_pixels` (computed once per camera).
 
-    ``k_u = (u - cx) / fx`` per column (a point's x is ``k_u d``) and ``k_v`` per row. For the
-    depth bounds, the W columns then the H rows in one (W + H,) array, so that one NumPy call
-    serves both: ``inv = 1 / k`` (0 where ``k = 0``), its absolute value, ``is_row``, and the
-    positions in it of the principal column and row (-1 if none).
+    ``k_u = (u - cx) / fx`` per column (a point's x is ``k_u d``) and ``k_v`` per row.
+
+    The depth bounds: at column u a point's x is ``k d``, so ``|x - c| <= h`` is the interval
+    ``d in [c/k - h/|k|, c/k + h/|k|]`` (its ends swap with the sign of k, which the absolute
+    value takes care of); likewise per row with y. With the W columns then the H rows in one
+    (W + H,) axis, ``basis`` is the (3, W + H) matrix ``[1/k on columns (0 on rows); 1/k on rows
+    (0 on columns); 1/|k|]`` (0 where ``k = 0``), so that ``[[c_x, c_y, -h], [c_x, c_y, h]] @
+    basis`` gives every lower and upper bound in one product. ``axis_u`` and ``axis_v`` are the
+    positions of the principal column and row (k = 0, x = 0 at every depth; -1 if none).
     """
 
     k_u: np.ndarray
     k_v: np.ndarray
-    inv: np.ndarray
-    abs_inv: np.ndarray
-    is_row: np.ndarray
+    basis: np.ndarray
     axis_u: int
     axis_v: int
 
@@ -224,31 +227,13 @@ def _slopes(cam: Intrinsics) -> _Slopes:
     inv = np.zeros_like(k)
     np.divide(1.0, k, out=inv, where=k != 0)
     is_row = np.arange(len(k)) >= cam.width
+    basis = np.stack([np.where(is_row, 0.0, inv), np.where(is_row, inv, 0.0), np.abs(inv)])
     zero_u, zero_v = np.flatnonzero(k_u == 0), np.flatnonzero(k_v == 0)
-    tables = (k_u, k_v, inv, np.abs(inv), is_row)
-    for a in tables:
+    for a in (k_u, k_v, basis):
         a.setflags(write=False)
     axis_u = int(zero_u[0]) if zero_u.size else -1
     axis_v = cam.width + int(zero_v[0]) if zero_v.size else -1
-    return _Slopes(*tables, axis_u, axis_v)
-
-
-def _depth_bounds(
-    inv_k: np.ndarray, abs_inv_k: np.ndarray, c, h: float
-) -> tuple[np.ndarray, np.ndarray]:
-    """Per pixel column (or row), the depths d with ``|k d - c| <= h``, given ``1 / k``.
-
-    The point's x at column u is ``k d`` with ``k = (u - cx) / fx``, so the condition is the
-    interval ``d in [c/k - h/|k|, c/k + h/|k|]`` (its ends swap with the sign of k, which the
-    absolute value takes care of). ``c`` is a float or an array like ``inv_k``. The principal
-    column (k = 0, x = 0 at every depth) is not handled here.
-
-    Returns:
-        (lo, hi) float64 arrays.
-    """
-    centre = c * inv_k
-    half = h * abs_inv_k
-    return centre - half, centre + half
+    return _Slopes(k_u, k_v, basis, axis_u, axis_v)
 
 
 def crop_pixels(
@@ -302,10 +287,14 @@ def crop_pixels(
         return _empty_crop(depth_mm, cam)
     u0, u1, v0, v1 = u0 + x, u0 + x + w, v0 + y, v0 + y + hgt
     t = _slopes(cam)
-    lo, hi = _depth_bounds(t.inv, t.abs_inv, np.where(t.is_row, cy, cx), h)
-    # d integer: lo <= d <= hi  <=>  ceil(lo) <= d <= floor(hi); clipped to [near, far].
-    lo = np.ceil(np.clip(lo, near, top)).astype(depth_mm.dtype)
-    hi = np.floor(np.clip(hi, 0.0, far)).astype(depth_mm.dtype)
+    # Row 0 the lower, row 1 the upper depth bound of every column and row (see _Slopes),
+    # clipped to [near, far]. d integer: lo <= d <= hi  <=>  ceil(lo) <= d <= floor(hi); the
+    # upper bounds are >= 0 here, so the cast to the map's type truncates them to their floor.
+    bounds = np.array([[cx, cy, -h], [cx, cy, h]]) @ t.basis
+    np.maximum(bounds, [[near], [0.0]], out=bounds)
+    np.minimum(bounds, [[top], [far]], out=bounds)
+    np.ceil(bounds[0], out=bounds[0])
+    lo, hi = bounds.astype(depth_mm.dtype)
     for axis, c in ((t.axis_u, cx), (t.axis_v, cy)):
         if axis >= 0:  # the principal column/row: x = 0 there at every depth
             inside = abs(c) <= h
@@ -461,7 +450,7 @@ def _bbox_centre_integer(
     """:func:`center_from_bbox` for integer depths on OpenCV kernels (the same centre, tested).
 
     Integer depths make each depth test one ``inRange`` with integer bounds, the percentile one
-    ``np.partition``, and the 3D centre of mass the depth-weighted image moments of the slab
+    in-place partition, and the 3D centre of mass the depth-weighted image moments of the slab
     (as in :func:`crop_pixels`), with no float copy of the box and no back-projection.
     """
     import cv2
@@ -471,12 +460,18 @@ def _bbox_centre_integer(
     lo, hi = max(math.ceil(near), 1), min(math.floor(far), top)  # 0 means no data
     if lo > hi:
         return None
-    depths = window[cv2.inRange(window, lo, hi) != 0]
-    if depths.size == 0:
+    count = cv2.countNonZero(cv2.inRange(window, lo, hi))
+    if count == 0:
         return None
-    # np.percentile's "lower" method: the order statistic at floor((n - 1) q).
-    k = math.floor((depths.size - 1) * (BBOX_NEAR_PERCENTILE / 100.0))
-    d_ref = int(np.partition(depths, k)[k])
+    # np.percentile's "lower" method: the order statistic at floor((n - 1) q) of the n depths in
+    # range. Subtracting lo in the map's unsigned type wraps the depths below lo (and 0, no
+    # data) to above top - lo, and those above hi stay above hi - lo, so the depths in range
+    # become the n smallest values, in the same order: no boolean gather of them is needed
+    # (which cost twice the partition).
+    k = math.floor((count - 1) * (BBOX_NEAR_PERCENTILE / 100.0))
+    shifted = np.subtract(window, window.dtype.type(lo)).reshape(-1)
+    shifted.partition(k)
+    d_ref = int(shifted[k]) + lo
     # Integers: d - d_ref <= slab_mm  <=>  d <= d_ref + floor(slab_mm).
     s_lo, s_hi = d_ref, min(d_ref + math.floor(slab_mm), hi)
     mask = cv2.inRange(window, s_lo, s_hi)
