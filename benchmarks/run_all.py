@@ -708,8 +708,14 @@ def what_helped(docs: dict[str, dict]) -> list[str]:
         "right after a decode, caches cold), and flat `np.take` gathers for the sampled points "
         "(50 -> 20 us). Box centres (the test split) on OpenCV kernels and `np.partition`: "
         "0.72 -> 0.11 ms per box (300 synthetic test frames), the test split's ratio at one "
-        "worker 0.70 -> 0.80 (400 frames, CPU time). The table in section 2 is the pipeline as "
-        "it is now.",
+        "worker 0.70 -> 0.80 (400 frames, CPU time). Then, for the test split at one worker "
+        "(0.794 in the previous run of this page): the box's percentile from one in-place "
+        "partition of its depths shifted by the near limit instead of gathering those in range "
+        "(0.115 -> 0.093 ms per box), the crop's depth bounds of every column and row from one "
+        "matrix product (the crop and the box centre together 27 us less per frame right after "
+        "a decode, four alternating runs of 512 frames), and the frame arrays written without "
+        "zarr's comparison of every chunk with the fill value (18 us per frame on the points). "
+        "The table in section 2 is the pipeline as it is now.",
         "",
     ]
     return lines
