@@ -169,16 +169,15 @@ def open_frame_arrays(path: str | Path) -> dict:
     return {name: group[name].with_config({"write_empty_chunks": True}) for name in FRAME_ARRAYS}
 
 
-def write_frames(target, start: int, arrays: dict[str, np.ndarray]) -> None:
+def write_frames(targets: dict, start: int, arrays: dict[str, np.ndarray]) -> None:
     """Write per-frame arrays for frames ``start .. start + n`` (n = the arrays' length).
 
-    ``target`` is the store's zarr group, or its arrays by name (:func:`open_frame_arrays`,
-    opened once).
+    ``targets`` are the store's arrays from :func:`open_frame_arrays` (opened once per writer).
     ``start`` must be a chunk boundary and ``n`` a whole chunk (or the last, shorter one), so
     concurrent writers of different chunks never touch the same file.
     """
     for name, values in arrays.items():
-        arr = target[name]
+        arr = targets[name]
         if name in ("skip_reason",):
             values = np.asarray(values, dtype=np.dtypes.StringDType())
         arr[start : start + len(values)] = values

@@ -226,7 +226,7 @@ def write_fake_store(
     from handbench.pipeline import finalize_store
     from handbench.preprocess import CENTER_SOURCES
     from handbench.storage import open_prepared
-    from handbench.storage.store import create_store, mark_done, write_frames
+    from handbench.storage.store import create_store, mark_done, open_frame_arrays, write_frames
 
     path = Path(path)
     dataset = dataset or fake.dataset
@@ -282,8 +282,10 @@ def write_fake_store(
         "valid": valid,
         "skip_reason": np.where(valid, "", "fake: skipped"),
     }
+    targets = open_frame_arrays(path)
     for c, start in enumerate(range(0, frames, chunk_frames)):
-        write_frames(group, start, {k: v[start : start + chunk_frames] for k, v in arrays.items()})
+        chunk = {k: v[start : start + chunk_frames] for k, v in arrays.items()}
+        write_frames(targets, start, chunk)
         mark_done(group, c)
     finalize_store(path)
     return open_prepared(path)
