@@ -7,10 +7,14 @@ ground-truth centres (what training stores use) and the test split with bounding
 (the challenge's protocol), for each worker count W times
 
 - decode-only: ``cv2.imread(path, IMREAD_UNCHANGED)`` of every file, W processes, 256 files per
-  task (the same pool type and task size as prepare);
+  task (the same pool type and task size as prepare; each process first runs
+  :func:`handbench.pipeline.warm_heap`, as prepare's do);
 - prepare: :func:`handbench.pipeline.prepare_store` of the reader's records into a fresh store
   (everything included: checks, store creation, workers, writing, finalising), with the
-  HANDS2017 reader's own ``load_depth`` (which also checks the PNG);
+  HANDS2017 reader's own ``load_depth`` (which also checks the PNG). With ground-truth centres
+  it decodes each frame only down to its crop's last row (:func:`rows_only` prints how much
+  of the image that is, and the time of decoding only those rows); box centres need the whole
+  image;
 
 and prints frames/s, the ratio prepare / decode-only (target >= 0.80) and the store's bytes per
 frame. The two passes are interleaved and each timing is the best of ``--repeat`` runs; with one
@@ -34,7 +38,8 @@ from pathlib import Path
 import cv2
 
 from handbench.datasets import hands2017
-from handbench.pipeline import PrepareConfig, _pool_context, prepare_store
+from handbench.pipeline import PrepareConfig, _pool_context, prepare_store, warm_heap
+from handbench.preprocess.crop import center_from_joints, cube_pixel_box
 from handbench.storage.store import DEFAULT_CHUNK_FRAMES
 from handbench.synth.writers import write_raw
 
@@ -61,7 +66,9 @@ def decode_only(paths: list[str], workers: int) -> float:
         for t in tasks:
             _decode_chunk(t)
     else:
-        with ProcessPoolExecutor(workers, mp_context=_pool_context()) as pool:
+        with ProcessPoolExecutor(
+            workers, mp_context=_pool_context(), initializer=warm_heap
+        ) as pool:
             list(pool.map(_decode_chunk, tasks))
     return time.perf_counter() - t0
 
@@ -134,7 +141,32 @@ def throughput(records, spec, config, args, work: Path) -> tuple[list[dict], dic
         print(f"1 worker CPU time: decode {cpu['decode'] / n * 1e3:.2f} ms/frame, prepare "
               f"{cpu['prepare'] / n * 1e3:.2f} ms/frame, ratio "
               f"{cpu['decode'] / cpu['prepare']:.2f}")  # fmt: skip
+    if config.center_source == "gt":
+        rows_only(records, spec, config, args.repeat, cpu)
     return rows, cpu, folder_bytes(out) / n
+
+
+def rows_only(records, spec, config, repeat: int, cpu: dict) -> None:
+    """Ground-truth centres: prepare decodes each frame only down to its crop's last row.
+
+    Prints that share of the rows and the CPU time of decoding just those rows (the reader's
+    ``load_depth(path, rows=r)``, one worker): the floor of this prepare, against which the
+    rest of its work shows. Stores ``rows_share`` and ``decode_rows`` in ``cpu``.
+    """
+    cam = spec.camera
+    last = [cube_pixel_box(center_from_joints(r.joints_mm), config.cube_mm, cam,
+                           config.depth_range_mm)[3] for r in records]  # fmt: skip
+    best = float("inf")
+    for _ in range(repeat):
+        c0 = time.process_time()
+        for r, rows in zip(records, last, strict=True):
+            spec.load_depth(r.depth_path, rows=rows)
+        best = min(best, time.process_time() - c0)
+    cpu["rows_share"], cpu["decode_rows"] = sum(last) / (len(last) * cam.height), best
+    n = len(records)
+    print(f"decoded rows: {100 * cpu['rows_share']:.0f}% of the image; decoding only them "
+          f"{best / n * 1e3:.2f} ms/frame (1 worker CPU), prepare / that: "
+          f"{best / cpu['prepare']:.2f}")  # fmt: skip
 
 
 def main() -> None:
@@ -155,6 +187,7 @@ def main() -> None:
            "load_start": [round(x, 2) for x in os.getloadavg()], "throughput": []}  # fmt: skip
 
     work = Path(tempfile.mkdtemp(prefix="bench_prepare_", dir=args.tmp))
+    warm_heap()  # this process decodes the 1-worker passes, as prepare's workers do
     try:
         t0 = time.perf_counter()
         root = write_raw("hands2017", work / "raw", frames=args.frames, test_frames=args.frames,

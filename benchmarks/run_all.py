@@ -425,6 +425,21 @@ def render_prepare(doc: dict) -> list[str]:
                 for r in doc["throughput"]
             ],
         ) + [""]  # fmt: skip
+        rows = doc.get("cpu_s", {}).get("train", {})
+        if rows.get("rows_share"):
+            n = doc["frames"]
+            lines += [
+                "With ground-truth centres (the training split) prepare decodes each frame only "
+                f"down to its crop's last row: {100 * rows['rows_share']:.0f}% of the image on "
+                f"average. Decoding only those rows takes {1e3 * rows['decode_rows'] / n:.2f} "
+                f"ms/frame, against {1e3 * rows['decode'] / n:.2f} for the whole image and "
+                f"{1e3 * rows['prepare'] / n:.2f} for prepare (1 worker, CPU time): prepare "
+                f"runs at {rows['decode_rows'] / rows['prepare']:.2f} of that floor of its own. "
+                "Box centres come from the depths, so the test split decodes every row. The "
+                "decode-only workers start with `handbench.pipeline.warm_heap`, as prepare's do "
+                "(a fresh process otherwise page-faults 270 times per decoded frame, 0.25 ms).",
+                "",
+            ]
         if doc.get("bytes_per_frame"):
             lines += [
                 f"Store: {doc['bytes_per_frame']:,.0f} bytes/frame "
@@ -715,7 +730,13 @@ def what_helped(docs: dict[str, dict]) -> list[str]:
         "matrix product (the crop and the box centre together 27 us less per frame right after "
         "a decode, four alternating runs of 512 frames), and the frame arrays written without "
         "zarr's comparison of every chunk with the fill value (18 us per frame on the points). "
-        "The table in section 2 is the pipeline as it is now.",
+        "Then: frames with a ground-truth or centre-file centre decoded only down to the crop's "
+        "last row (Pillow's decoder on a tile cut to those rows, after a CRC check of every "
+        "chunk; the training split's ratio 0.83 -> 1.0 at one worker), and the decode-only "
+        "workers started in the allocator state prepare's workers reach after one chunk "
+        "(`warm_heap`): a fairer floor, which lowered the ratios at two workers by about 0.04 "
+        "(2-worker decode-only 511 -> 556 frames/s). The table in section 2 is the pipeline as "
+        "it is now.",
         "",
     ]
     return lines

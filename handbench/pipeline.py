@@ -39,6 +39,7 @@ import contextlib
 import dataclasses
 import functools
 import hashlib
+import inspect
 import json
 import math
 import multiprocessing
@@ -66,6 +67,7 @@ from handbench.preprocess.crop import (
     center_of_mass,
     crop_cube,
     crop_pixels,
+    cube_pixel_box,
 )
 from handbench.preprocess.sampling import SAMPLING_METHODS, random_indices, sample_indices
 from handbench.preprocess.viewnorm import NORM_SCALE_MM, normalise
@@ -425,11 +427,13 @@ class _Job:
     """What every chunk task shares (sent once to each worker)."""
 
     store: str
-    load_depth: Callable[[Path], np.ndarray]
+    load_depth: Callable[..., np.ndarray]
     camera: Intrinsics
     config: PrepareConfig
     num_joints: int
     on_error: str
+    #: ``load_depth`` takes ``rows=`` (decodes only an image's first rows; see CorpusSpec).
+    decodes_rows: bool = False
 
 
 @dataclass(frozen=True)
@@ -458,6 +462,7 @@ def _init_worker(job: _Job, parent_pid: int) -> None:
     _WORKER_JOB = job
     _WORKER_ARRAYS = st.open_frame_arrays(job.store)
     cv2.setNumThreads(1)  # see _opencv_single_threaded
+    warm_heap()
     threading.Thread(target=_exit_without, args=(parent_pid, os.getppid()), daemon=True).start()
 
 
@@ -473,6 +478,24 @@ def _exit_without(parent_pid: int, ppid: int) -> None:
         time.sleep(WATCH_PARENT_S)
         if os.getppid() != ppid or not _alive(parent_pid):
             os._exit(1)
+
+
+#: Bytes :func:`warm_heap` allocates: more than a chunk's points (256 x 2048 x 3 float32) and
+#: any decoded frame.
+WARM_HEAP_BYTES = 8 << 20
+
+
+def warm_heap() -> None:
+    """Allocate and free one large buffer, so that decoded frames come from the heap at once.
+
+    glibc hands out a large block with a fresh ``mmap`` and returns it on ``free``, until a
+    freed block raises its threshold (glibc's dynamic rule) above the size asked for. A process
+    that has only decoded frames maps and faults in 0.6 MB of new pages for each (measured:
+    270 page faults, 0.25 ms per 640x480 frame, 7% of its decoding); prepare's first chunk
+    buffers raise the threshold, but only once that chunk is done. Both prepare's workers and
+    the benchmark's decode-only workers start with this (no effect on other allocators).
+    """
+    np.empty(WARM_HEAP_BYTES, np.uint8)  # mapped and unmapped at once, never touched
 
 
 @contextlib.contextmanager
@@ -526,7 +549,7 @@ def _process_chunk(job, chunk, start, records, centers, arrays=None) -> _ChunkRe
             reasons[k] = INVALID_CENTER_REASON  # the file's own verdict: never an error
             continue
         try:
-            depth = _load(job, record)
+            depth = _load_for_crop(job, record, centre)
             sampled, centroid, ref, count = crop_and_sample(
                 depth,
                 job.camera,
@@ -566,10 +589,38 @@ def _process_chunk(job, chunk, start, records, centers, arrays=None) -> _ChunkRe
     return _ChunkResult(chunk, n)
 
 
-def _load(job: _Job, record: FrameRecord) -> np.ndarray:
-    """Decode the depth image; every failure becomes a FrameError with the reason."""
+def _load_for_crop(job: _Job, record: FrameRecord, centre) -> np.ndarray:
+    """The depth map, decoded only down to the crop's last row when that is known beforehand.
+
+    A ground-truth or centre-file centre gives the crop's pixel window without the depths
+    (:func:`crop_and_sample` finds the same centre again), and the crop reads no row below the
+    window, so decoding down to it gives the same crop as the whole image (tested), for three
+    quarters of the decoding on HANDS2017-like frames. A bounding-box or centre-of-mass centre
+    comes from the depths themselves, and the cube around a box's centre reaches below the box
+    (on every synthetic HANDS2017 test frame, by 73 rows at the median): decoding the box's rows
+    and then the cube's would cost more than the whole image once, so those are decoded whole.
+    """
+    cfg = job.config
+    if not job.decodes_rows or cfg.center_source not in ("gt", "file"):
+        return _load(job, record)
+    ref = reference_center(None, job.camera, cfg, joints_mm=record.joints_mm, center_mm=centre)
+    cube = cfg.cube_for(record.subject)
+    last_row = cube_pixel_box(ref, cube, job.camera, cfg.depth_range_mm)[3]
+    return _load(job, record, rows=last_row)
+
+
+def _takes_rows(load_depth: Callable) -> bool:
     try:
-        depth = job.load_depth(Path(record.depth_path))
+        return "rows" in inspect.signature(load_depth).parameters
+    except (TypeError, ValueError):  # no signature (a C function): the plain call only
+        return False
+
+
+def _load(job: _Job, record: FrameRecord, rows: int | None = None) -> np.ndarray:
+    """Decode the depth image (``rows``: its first rows); every failure becomes a FrameError."""
+    try:
+        path = Path(record.depth_path)
+        depth = job.load_depth(path) if rows is None else job.load_depth(path, rows=rows)
     except FileNotFoundError:
         raise FrameError("depth image not found") from None
     except InputFormatError as exc:
@@ -937,7 +988,15 @@ def prepare_store(
     centers = _validate_records(records, spec, config, centers_mm)
     _check_output(out, records)
     inputs_hash = _inputs_hash(records, centers, spec)
-    job = _Job(str(out), spec.load_depth, spec.camera, config, spec.layout.num_joints, on_error)
+    job = _Job(
+        str(out),
+        spec.load_depth,
+        spec.camera,
+        config,
+        spec.layout.num_joints,
+        on_error,
+        _takes_rows(spec.load_depth),
+    )
     if workers > 1:
         _check_picklable(job)
 
@@ -1017,6 +1076,7 @@ def _run_chunks(job, group, records, centers, todo, chunk, workers, progress, to
     try:
         if workers == 1 or len(todo) <= 1:
             arrays = st.open_frame_arrays(job.store)
+            warm_heap()
             with _opencv_single_threaded():
                 for c in todo:
                     finish(_process_chunk(job, *task(c), arrays=arrays))

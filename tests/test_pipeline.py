@@ -7,6 +7,7 @@ skip accounting, centre sources, and the output-folder checks.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import signal
@@ -22,6 +23,7 @@ import pytest
 from handbench import pipeline
 from handbench.core.camera import CAMERAS, xyz_to_uvd
 from handbench.core.joints import get_layout
+from handbench.datasets._text import load_depth_uint16
 from handbench.datasets.base import CorpusSpec, FrameRecord
 from handbench.errors import HandbenchError, InputFormatError
 from handbench.pipeline import (
@@ -32,6 +34,7 @@ from handbench.pipeline import (
     prepare_frame,
     prepare_store,
 )
+from handbench.preprocess.crop import center_from_joints, cube_pixel_box
 from handbench.preprocess.viewnorm import denormalise
 from handbench.storage import open_prepared
 
@@ -91,6 +94,16 @@ def load_png(path: Path) -> np.ndarray:
     if depth is None:
         raise InputFormatError(path, "not a readable PNG (truncated or corrupt?)")
     return depth
+
+
+#: The ``rows`` each call of :func:`load_png_rows` asked for (in this process).
+ROWS_ASKED: list = []
+
+
+def load_png_rows(path: Path, rows: int | None = None) -> np.ndarray:
+    """A ``load_depth`` that decodes only the rows asked for (the built-in corpora's decoder)."""
+    ROWS_ASKED.append(rows)
+    return load_depth_uint16(path, height=CAM.height, width=CAM.width, rows=rows)
 
 
 def _unused(*args, **kwargs):  # CorpusSpec.read / prepare are not used by the pipeline
@@ -341,6 +354,33 @@ def test_store_holds_what_prepare_frame_computes(reference, corpus):
         np.testing.assert_array_equal(store.joints[k], frame.joints)
         np.testing.assert_array_equal(store.rotation[k], frame.rotation)
         assert store.num_cropped[k] == frame.num_cropped
+
+
+def test_frames_decoded_down_to_the_crop_give_the_same_store(reference, corpus, tmp_path):
+    spec = dataclasses.replace(SPEC, load_depth=load_png_rows)
+    records = read_records(corpus, bbox=True)
+    ROWS_ASKED.clear()
+    out = prepare_store(records, spec, tmp_path / "gt.zarr", config(), progress=False,
+                        chunk_frames=CHUNK)  # fmt: skip
+    assert_same_store(reference, out)
+    # Each frame decoded down to the last row of its cube's pixel window, and no further.
+    want = [cube_pixel_box(center_from_joints(r.joints_mm), 250.0, CAM, (100.0, 1500.0))[3]
+            for r in records]  # fmt: skip
+    assert want == ROWS_ASKED and min(want) < 0.6 * CAM.height
+    centres = {r.frame_id: center_from_joints(r.joints_mm) for r in records}
+    file_cfg = config(center_source="file")
+    whole = run(records, tmp_path / "file-whole.zarr", file_cfg, centers_mm=centres)
+    ROWS_ASKED.clear()
+    out = prepare_store(records, spec, tmp_path / "file.zarr", file_cfg, centers_mm=centres,
+                        progress=False, chunk_frames=CHUNK)  # fmt: skip
+    assert_same_store(whole, out)
+    assert want == ROWS_ASKED
+    # Box and centre-of-mass centres come from the depths: those frames are decoded whole.
+    for source in ("bbox", "com"):
+        ROWS_ASKED.clear()
+        prepare_store(records[:4], spec, tmp_path / f"{source}.zarr",
+                      config(center_source=source), progress=False)  # fmt: skip
+        assert ROWS_ASKED == [None] * 4
 
 
 def test_workers_two_equals_one(reference, corpus, tmp_path):

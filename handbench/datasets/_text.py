@@ -12,9 +12,11 @@ lines are collected instead, so the reader can record the frame as skipped with 
 
 from __future__ import annotations
 
+import io
 import os
 import re
 import warnings
+import zlib
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -285,7 +287,9 @@ def read_name_column(path: Path, *, hint: str = "") -> Iterator:
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 
 
-def read_png(path: Path, *, height: int, width: int, channels: int, dtype) -> np.ndarray:
+def read_png(
+    path: Path, *, height: int, width: int, channels: int, dtype, rows: int | None = None
+) -> np.ndarray:
     """Decode a PNG, checking that it is whole and has the expected size, channels and bit depth.
 
     Args:
@@ -293,6 +297,8 @@ def read_png(path: Path, *, height: int, width: int, channels: int, dtype) -> np
         height, width: expected image size in pixels.
         channels: expected channel count (1 for a 16-bit depth map, 3 for NYU's RGB encoding).
         dtype: expected sample type (``np.uint16`` or ``np.uint8``).
+        rows: decode only the image's first ``rows`` rows and leave the others 0
+            (:func:`decode_top_rows`); None: the whole image. The file is checked whole either way.
 
     Returns:
         (H, W) or (H, W, C) array, OpenCV channel order (BGR) for colour images.
@@ -303,21 +309,25 @@ def read_png(path: Path, *, height: int, width: int, channels: int, dtype) -> np
     import cv2
 
     path = Path(path)
+    if rows is not None and rows < height:
+        img = decode_top_rows(
+            path, rows, height=height, width=width, channels=channels, dtype=dtype
+        )
+        if img is not None:
+            return img
     try:
         fd = os.open(path, os.O_RDONLY)  # a missing file: our message, not OpenCV's warning
         try:
             signature = os.read(fd, len(PNG_SIGNATURE))
         finally:
             os.close(fd)
-    except FileNotFoundError:
-        raise InputFormatError(path, "depth image not found") from None
     except OSError as exc:
-        raise InputFormatError(path, f"cannot read depth image: {exc.strerror or exc}") from None
+        raise _read_error(path, exc) from None
     if signature != PNG_SIGNATURE:  # OpenCV would decode a JPEG or TIFF too
-        raise InputFormatError(path, "not a PNG file (bad signature); re-extract the dataset")
+        raise InputFormatError(path, NOT_PNG)
     # cv2.imread reads and decodes in C, 0.05 ms per 640x480 frame faster than reading the
     # bytes in Python for cv2.imdecode (and the prepare benchmark's floor is cv2.imread). It
-    # rejects truncated and corrupt files (libpng checks each chunk's CRC, up to IEND).
+    # rejects truncated and corrupt files (libpng's and zlib's checks, up to IEND).
     img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
     if img is None:  # damaged, or a path OpenCV cannot open (non-ASCII on Windows)
         img = _decode_bytes(path)
@@ -337,6 +347,95 @@ def read_png(path: Path, *, height: int, width: int, channels: int, dtype) -> np
     return img
 
 
+NOT_PNG = "not a PNG file (bad signature); re-extract the dataset"
+TRUNCATED_PNG = "truncated PNG (no IEND chunk); re-extract the dataset"
+#: Pillow's image mode for each (channels, sample type) :func:`decode_top_rows` decodes.
+_PIL_MODES = {
+    (1, np.dtype(np.uint16)): "I;16",
+    (1, np.dtype(np.uint8)): "L",
+    (3, np.dtype(np.uint8)): "RGB",
+}
+
+
+def decode_top_rows(
+    path: Path, rows: int, *, height: int, width: int, channels: int, dtype
+) -> np.ndarray | None:
+    """The first ``rows`` rows of a PNG in an image of zeros, without decoding the rest.
+
+    PNG compresses and filters an image row after row, so its top decodes on its own, at a cost
+    proportional to the rows (the prepare pipeline asks for the rows down to the crop's bottom:
+    on average three quarters of a 640x480 HANDS2017 frame). Pillow decodes an image tile cut to
+    those rows. Its PNG reader does not check the CRCs of the image data, so every chunk's CRC
+    is checked here first, as libpng does: a damaged or truncated file is rejected wherever the
+    damage is, decoded or not.
+
+    Args:
+        path: the file.
+        rows: rows wanted (at least one is decoded).
+        height, width, channels, dtype: as for :func:`read_png`.
+
+    Returns:
+        (H, W) or (H, W, 3) array (BGR, a view), rows ``rows..H-1`` 0; or None when the file is
+        not a non-interlaced PNG of that size and type (:func:`read_png`'s full decode then says
+        what is wrong).
+
+    Raises:
+        InputFormatError: missing, unreadable, not a PNG, truncated, or a chunk's CRC is wrong.
+    """
+    from PIL import Image, ImageFile
+
+    path = Path(path)
+    try:
+        data = path.read_bytes()
+    except OSError as exc:
+        raise _read_error(path, exc) from None
+    _check_png_chunks(path, data)
+    with Image.open(io.BytesIO(data), formats=["PNG"]) as im:
+        if (
+            im.mode != _PIL_MODES.get((channels, np.dtype(dtype)))
+            or im.size != (width, height)
+            or im.info.get("interlace")  # Adam7: the top rows need every pass
+            or len(im.tile) != 1
+            or ImageFile.LOAD_TRUNCATED_IMAGES  # a user's setting that hides damage
+        ):
+            return None
+        # Pillow's tile descriptor: (decoder, extents (x0, y0, x1, y1), offset, arguments).
+        name, _, offset, args = im.tile[0]
+        im.tile = [(name, (0, 0, width, min(max(rows, 1), height)), offset, args)]
+        try:
+            im.load()
+        except (OSError, ValueError, SyntaxError) as exc:  # the CRCs were right: an encoder's bug
+            raise InputFormatError(path, f"corrupt PNG ({exc}); re-extract the dataset") from None
+        img = np.asarray(im)
+    return img[..., ::-1] if channels == 3 else img
+
+
+def _check_png_chunks(path: Path, data: bytes) -> None:
+    """Raise InputFormatError unless ``data`` is a PNG whose chunks all have their CRC, to IEND."""
+    if data[: len(PNG_SIGNATURE)] != PNG_SIGNATURE:
+        raise InputFormatError(path, NOT_PNG)
+    view, pos = memoryview(data), len(PNG_SIGNATURE)
+    while True:
+        if pos + 12 > len(data):
+            raise InputFormatError(path, TRUNCATED_PNG)
+        end = pos + 8 + int.from_bytes(view[pos : pos + 4], "big")  # after the chunk's data
+        if end + 4 > len(data):
+            raise InputFormatError(path, TRUNCATED_PNG)
+        kind = bytes(view[pos + 4 : pos + 8])
+        if zlib.crc32(view[pos + 4 : end]) != int.from_bytes(view[end : end + 4], "big"):
+            what = f"wrong CRC of its {kind.decode('latin-1')} chunk at byte {pos}"
+            raise InputFormatError(path, f"corrupt PNG ({what}); re-extract the dataset")
+        if kind == b"IEND":
+            return
+        pos = end + 4
+
+
+def _read_error(path: Path, exc: OSError) -> InputFormatError:
+    if isinstance(exc, FileNotFoundError):
+        return InputFormatError(path, "depth image not found")
+    return InputFormatError(path, f"cannot read depth image: {exc.strerror or exc}")
+
+
 def _decode_bytes(path: Path) -> np.ndarray:
     """Decode ``path`` from its bytes, or raise saying why it cannot be (truncated, corrupt)."""
     import cv2
@@ -344,23 +443,26 @@ def _decode_bytes(path: Path) -> np.ndarray:
     try:
         data = path.read_bytes()
     except OSError as exc:
-        raise InputFormatError(path, f"cannot read depth image: {exc.strerror or exc}") from None
+        raise _read_error(path, exc) from None
     # A complete PNG ends with the IEND chunk: length 0, "IEND", CRC (12 bytes).
     if len(data) < 8 + 12 or data[-8:-4] != b"IEND":
-        raise InputFormatError(path, "truncated PNG (no IEND chunk); re-extract the dataset")
+        raise InputFormatError(path, TRUNCATED_PNG)
     img = cv2.imdecode(np.frombuffer(data, dtype=np.uint8), cv2.IMREAD_UNCHANGED)
     if img is None:
         raise InputFormatError(path, "corrupt PNG (cannot be decoded); re-extract the dataset")
     return img
 
 
-def load_depth_uint16(path: Path, *, height: int = 480, width: int = 640) -> np.ndarray:
+def load_depth_uint16(
+    path: Path, *, height: int = 480, width: int = 640, rows: int | None = None
+) -> np.ndarray:
     """A single-channel 16-bit depth PNG in mm (BigHand2.2M, HANDS2017, FHAD; 0 = no data).
 
     Returns:
-        (H, W) uint16 depth in mm.
+        (H, W) uint16 depth in mm (with ``rows``: only the first rows decoded, see
+        :func:`read_png`).
     """
-    return read_png(path, height=height, width=width, channels=1, dtype=np.uint16)
+    return read_png(path, height=height, width=width, channels=1, dtype=np.uint16, rows=rows)
 
 
 # --- Raw trees ------------------------------------------------------------------------------------

@@ -72,6 +72,9 @@ class CorpusSpec:
         expected_tree: the raw layout, one path pattern per line, for "not found" messages.
         read: ``read(root, split, **options) -> Iterator[FrameRecord]``.
         load_depth: ``load_depth(path) -> (H, W) uint16 depth in mm`` (raises on corruption).
+            One that also takes a ``rows`` keyword, ``load_depth(path, rows=r)``, decodes only
+            the image's first ``r`` rows (the others 0) and still checks the whole file; prepare
+            then decodes a frame only down to its crop where the crop is known beforehand.
         prepare: the ``prepare_<corpus>`` function.
     """
 

@@ -91,9 +91,12 @@ EXPECTED_TREE = f"""Subject_<n>/<a> <b>/image_D00000001.png ...  ("Subject_1/1 7
 {ANNOTATION_DIR}/Subject_<n>/<a> <b>{ANNOTATION_SUFFIX}   one line per frame: path TAB 63 numbers"""
 
 
-def load_depth(path: Path) -> np.ndarray:
-    """Decode a BigHand2.2M depth PNG: (480, 640) uint16 mm, 0 = no data (16-bit, 1 channel)."""
-    return load_depth_uint16(path, height=CAMERA.height, width=CAMERA.width)
+def load_depth(path: Path, rows: int | None = None) -> np.ndarray:
+    """Decode a BigHand2.2M depth PNG: (480, 640) uint16 mm, 0 = no data (16-bit, 1 channel).
+
+    ``rows``: decode only the first rows (:func:`~handbench.datasets._text.read_png`).
+    """
+    return load_depth_uint16(path, height=CAMERA.height, width=CAMERA.width, rows=rows)
 
 
 def _list_images(folder: Path) -> set[str]:

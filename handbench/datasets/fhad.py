@@ -96,9 +96,12 @@ EXPECTED_TREE = f"""{VIDEO_DIR}/Subject_<s>/<action>/<seq>/{DEPTH_DIR}/depth_000
 {ANNOTATION_DIR}/Subject_<s>/<action>/<seq>/{SKELETON_FILE}   one line per depth image"""
 
 
-def load_depth(path: Path) -> np.ndarray:
-    """Decode an FHAD depth PNG: (480, 640) uint16 mm, 0 = no data (16-bit, 1 channel)."""
-    return load_depth_uint16(path, height=CAMERA.height, width=CAMERA.width)
+def load_depth(path: Path, rows: int | None = None) -> np.ndarray:
+    """Decode an FHAD depth PNG: (480, 640) uint16 mm, 0 = no data (16-bit, 1 channel).
+
+    ``rows``: decode only the first rows (:func:`~handbench.datasets._text.read_png`).
+    """
+    return load_depth_uint16(path, height=CAMERA.height, width=CAMERA.width, rows=rows)
 
 
 def _dirs(parent: Path) -> list[str]:

@@ -88,11 +88,12 @@ test/joint_data.mat
 test/depth_1_0000001.png ... depth_1_0008252.png"""
 
 
-def load_depth(path: Path) -> np.ndarray:
+def load_depth(path: Path, rows: int | None = None) -> np.ndarray:
     """Decode an NYU depth PNG.
 
     Args:
         path: a ``depth_{k}_{NNNNNNN}.png``, 640x480, 3 x 8 bit.
+        rows: decode only the first rows (the others 0; :func:`~handbench.datasets._text.read_png`).
 
     Returns:
         (480, 640) uint16 depth in mm, 0 = no data: ``B + 256 G`` (OpenCV's BGR order).
@@ -100,7 +101,8 @@ def load_depth(path: Path) -> np.ndarray:
     Raises:
         InputFormatError: truncated or corrupt PNG, wrong size, wrong bit depth or channels.
     """
-    img = read_png(path, height=CAMERA.height, width=CAMERA.width, channels=3, dtype=np.uint8)
+    shape = {"height": CAMERA.height, "width": CAMERA.width}
+    img = read_png(path, **shape, channels=3, dtype=np.uint8, rows=rows)
     return img[..., 0].astype(np.uint16) | (img[..., 1].astype(np.uint16) << 8)
 
 
