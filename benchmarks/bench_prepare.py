@@ -13,8 +13,8 @@ ground-truth centres (what training stores use) and the test split with bounding
   (everything included: checks, store creation, workers, writing, finalising), with the
   HANDS2017 reader's own ``load_depth`` (which also checks the PNG). With ground-truth centres
   it decodes each frame only down to its crop's last row (:func:`rows_only` prints how much
-  of the image that is, and the time of decoding only those rows); box centres need the whole
-  image;
+  of the image that is, and the time of decoding only those rows); with box centres down to
+  the box plus a learnt margin (``handbench.pipeline._BoxRows``);
 
 and prints frames/s, the ratio prepare / decode-only (target >= 0.80) and the store's bytes per
 frame. The two passes are interleaved and each timing is the best of ``--repeat`` runs; with one

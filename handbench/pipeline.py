@@ -35,6 +35,7 @@ Around that (:func:`prepare_store`):
 
 from __future__ import annotations
 
+import bisect
 import contextlib
 import dataclasses
 import functools
@@ -62,6 +63,7 @@ from handbench.errors import HandbenchError, InputFormatError
 from handbench.preprocess.crop import (
     CENTER_SOURCES,
     FAST_CROP_DTYPES,
+    bbox_pixel_box,
     center_from_bbox,
     center_from_joints,
     center_of_mass,
@@ -369,8 +371,12 @@ def crop_and_sample(
     bbox_px=None,
     center_mm: np.ndarray | None = None,
     subject: str = "",
+    ref_center_mm: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
     """The camera-frame half of :func:`prepare_frame`: centre, crop, centroid, sample.
+
+    ``ref_center_mm``: the reference centre when the caller has found it already (from
+    :func:`reference_center` with the same arguments), else None.
 
     Returns:
         ``(sampled (N, 3) float64 camera mm, centroid (3,) mm, reference centre (3,) mm,
@@ -380,15 +386,17 @@ def crop_and_sample(
         FrameError: as :func:`prepare_frame` (carrying the reference centre when known).
     """
     cube = config.cube_for(subject)
-    ref = reference_center(
-        depth_mm,
-        camera,
-        config,
-        joints_mm=joints_mm,
-        bbox_px=bbox_px,
-        center_mm=center_mm,
-        cube_mm=cube,
-    )
+    ref = ref_center_mm
+    if ref is None:
+        ref = reference_center(
+            depth_mm,
+            camera,
+            config,
+            joints_mm=joints_mm,
+            bbox_px=bbox_px,
+            center_mm=center_mm,
+            cube_mm=cube,
+        )
     if np.asarray(depth_mm).dtype in FAST_CROP_DTYPES:
         # The fast path: find the cube's pixels, back-project only the sampled ones.
         crop = crop_pixels(depth_mm, camera, ref, cube, config.depth_range_mm)
@@ -536,6 +544,7 @@ def _process_chunk(job, chunk, start, records, centers, arrays=None) -> _ChunkRe
     reasons = [""] * n
     source_code = CENTER_SOURCES.index(cfg.center_source)
     rngs = _FrameRngs(cfg.seed)
+    box_rows = _BoxRows(job.camera.height)
     for k, (record, centre) in enumerate(zip(records, centers, strict=True)):
         if record.joints_mm is not None:
             out["joints_mm"][k] = record.joints_mm
@@ -549,7 +558,7 @@ def _process_chunk(job, chunk, start, records, centers, arrays=None) -> _ChunkRe
             reasons[k] = INVALID_CENTER_REASON  # the file's own verdict: never an error
             continue
         try:
-            depth = _load_for_crop(job, record, centre)
+            depth, ref = _load_for_crop(job, record, centre, box_rows)
             sampled, centroid, ref, count = crop_and_sample(
                 depth,
                 job.camera,
@@ -559,6 +568,7 @@ def _process_chunk(job, chunk, start, records, centers, arrays=None) -> _ChunkRe
                 bbox_px=record.bbox_px,
                 center_mm=centre,
                 subject=record.subject,
+                ref_center_mm=ref,
             )
         except FrameError as exc:
             if job.on_error == "raise":
@@ -589,24 +599,74 @@ def _process_chunk(job, chunk, start, records, centers, arrays=None) -> _ChunkRe
     return _ChunkResult(chunk, n)
 
 
-def _load_for_crop(job: _Job, record: FrameRecord, centre) -> np.ndarray:
-    """The depth map, decoded only down to the crop's last row when that is known beforehand.
+def _load_for_crop(job: _Job, record: FrameRecord, centre, box_rows: _BoxRows):
+    """The depth map, decoded only down to the crop's last row where that can be known.
 
-    A ground-truth or centre-file centre gives the crop's pixel window without the depths
-    (:func:`crop_and_sample` finds the same centre again), and the crop reads no row below the
-    window, so decoding down to it gives the same crop as the whole image (tested), for three
-    quarters of the decoding on HANDS2017-like frames. A bounding-box or centre-of-mass centre
-    comes from the depths themselves, and the cube around a box's centre reaches below the box
-    (on every synthetic HANDS2017 test frame, by 73 rows at the median): decoding the box's rows
-    and then the cube's would cost more than the whole image once, so those are decoded whole.
+    Returns ``(depth, ref)``, ``ref`` the reference centre when it was found here (None:
+    :func:`crop_and_sample` finds it). The crop reads no row below its pixel window, so any
+    decoding that covers the window gives the same crop as the whole image (tested). A
+    ground-truth or centre-file centre gives the window before decoding: three quarters of the
+    rows on HANDS2017-like frames. A box's centre comes from the depths of the box, and its
+    cube reaches below the box by an amount known only then: :class:`_BoxRows` guesses it from
+    the chunk's earlier frames, and a frame it guessed short of is decoded again. The depth
+    centre of mass needs the whole image.
     """
     cfg = job.config
-    if not job.decodes_rows or cfg.center_source not in ("gt", "file"):
-        return _load(job, record)
-    ref = reference_center(None, job.camera, cfg, joints_mm=record.joints_mm, center_mm=centre)
+    source = cfg.center_source
+    if not job.decodes_rows or source == "com" or (source == "bbox" and record.bbox_px is None):
+        return _load(job, record), None
     cube = cfg.cube_for(record.subject)
-    last_row = cube_pixel_box(ref, cube, job.camera, cfg.depth_range_mm)[3]
-    return _load(job, record, rows=last_row)
+    cam = job.camera
+
+    def last_row(ref: np.ndarray) -> int:
+        return cube_pixel_box(ref, cube, cam, cfg.depth_range_mm)[3]
+
+    if source != "bbox":  # gt, file: no depth needed for the centre
+        ref = reference_center(None, cam, cfg, joints_mm=record.joints_mm, center_mm=centre)
+        return _load(job, record, rows=last_row(ref)), ref
+    box_last = bbox_pixel_box(record.bbox_px, cam.width, cam.height)[3]
+    rows = box_rows.rows(box_last)
+    depth = _load(job, record, rows=rows)
+    ref = reference_center(depth, cam, cfg, bbox_px=record.bbox_px, cube_mm=cube)
+    cube_last = last_row(ref)
+    box_rows.seen(box_last, cube_last)
+    if cube_last > rows:
+        depth = _load(job, record, rows=cube_last)
+    return depth, ref
+
+
+#: :class:`_BoxRows`: frames decoded whole at the start of a chunk, and the quantile of the
+#: overshoot below the box decoded after them.
+BOX_ROWS_WARMUP = 16
+BOX_ROWS_QUANTILE = 0.98
+
+
+class _BoxRows:
+    """The rows to decode for a box-centred frame, from the chunk's earlier frames.
+
+    The cube around a box's centre reaches below the box by some rows (its "overshoot"; on the
+    synthetic HANDS2017 test frames 73 at the median, 113 at the 90th percentile, never less
+    than 0), known only once the centre is found. The first :data:`BOX_ROWS_WARMUP` frames of a
+    chunk are decoded whole; each later one down to its box's last row plus the
+    :data:`BOX_ROWS_QUANTILE` of the overshoots seen so far; a frame for which that is short is
+    decoded a second time, down to its cube's last row. Measured on 1,024 synthetic HANDS2017
+    test frames: 1.9% decoded twice, 94% of the rows of decoding every image whole in all. Only
+    speed depends on it, never the store.
+    """
+
+    def __init__(self, height: int):
+        self.height = height
+        self.overshoots: list[int] = []  # sorted
+
+    def rows(self, box_last: int) -> int:
+        n = len(self.overshoots)
+        if n < BOX_ROWS_WARMUP:
+            return self.height
+        margin = self.overshoots[min(n - 1, int(BOX_ROWS_QUANTILE * n))]
+        return min(self.height, box_last + max(0, margin))
+
+    def seen(self, box_last: int, cube_last: int) -> None:
+        bisect.insort(self.overshoots, cube_last - box_last)
 
 
 def _takes_rows(load_depth: Callable) -> bool:

@@ -375,12 +375,34 @@ def test_frames_decoded_down_to_the_crop_give_the_same_store(reference, corpus, 
                         progress=False, chunk_frames=CHUNK)  # fmt: skip
     assert_same_store(whole, out)
     assert want == ROWS_ASKED
-    # Box and centre-of-mass centres come from the depths: those frames are decoded whole.
-    for source in ("bbox", "com"):
-        ROWS_ASKED.clear()
-        prepare_store(records[:4], spec, tmp_path / f"{source}.zarr",
-                      config(center_source=source), progress=False)  # fmt: skip
-        assert ROWS_ASKED == [None] * 4
+    # The depth centre of mass needs every row.
+    ROWS_ASKED.clear()
+    prepare_store(records[:4], spec, tmp_path / "com.zarr", config(center_source="com"),
+                  progress=False)  # fmt: skip
+    assert ROWS_ASKED == [None] * 4
+
+
+@pytest.mark.parametrize("quantile", [0.98, 0.0])
+def test_box_centred_frames_decoded_to_a_learnt_depth_give_the_same_store(
+    corpus, tmp_path, monkeypatch, quantile
+):
+    # quantile 0: the smallest overshoot seen, so that most frames are decoded a second time.
+    monkeypatch.setattr(pipeline, "BOX_ROWS_WARMUP", 4)
+    monkeypatch.setattr(pipeline, "BOX_ROWS_QUANTILE", quantile)
+    records = read_records(corpus, bbox=True)
+    cfg = config(center_source="bbox")
+    whole = run(records, tmp_path / "whole.zarr", cfg)
+    ROWS_ASKED.clear()
+    spec = dataclasses.replace(SPEC, load_depth=load_png_rows)
+    out = prepare_store(records, spec, tmp_path / "rows.zarr", cfg, progress=False,
+                        chunk_frames=CHUNK)  # fmt: skip
+    assert_same_store(whole, out)
+    # The first 4 frames of each chunk (16, 16, 8 frames) decoded whole, the others not.
+    assert ROWS_ASKED[:4] == [CAM.height] * 4 and min(ROWS_ASKED) < 0.8 * CAM.height
+    # Frames decoded again, down to their cube: most with quantile 0, few with 0.98 (the
+    # largest overshoot of the few frames seen so far).
+    second = len(ROWS_ASKED) - len(records)
+    assert (second > len(records) // 2) if quantile == 0.0 else (0 < second <= len(records) // 4)
 
 
 def test_workers_two_equals_one(reference, corpus, tmp_path):

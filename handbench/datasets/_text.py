@@ -399,15 +399,22 @@ def decode_top_rows(
             or ImageFile.LOAD_TRUNCATED_IMAGES  # a user's setting that hides damage
         ):
             return None
+        rows = min(max(rows, 1), height)
         # Pillow's tile descriptor: (decoder, extents (x0, y0, x1, y1), offset, arguments).
         name, _, offset, args = im.tile[0]
-        im.tile = [(name, (0, 0, width, min(max(rows, 1), height)), offset, args)]
+        im.tile = [(name, (0, 0, width, rows), offset, args)]
+        img = None
+        if channels == 1:  # decoded straight into the array: no copy of the image afterwards
+            img = np.empty((height, width), dtype)
+            img[rows:] = 0
+            im.im = Image.frombuffer(im.mode, im.size, img, "raw", im.mode, 0, 1).im
         try:
             im.load()
         except (OSError, ValueError, SyntaxError) as exc:  # the CRCs were right: an encoder's bug
             raise InputFormatError(path, f"corrupt PNG ({exc}); re-extract the dataset") from None
-        img = np.asarray(im)
-    return img[..., ::-1] if channels == 3 else img
+        if img is None:  # RGB: Pillow holds 4 bytes per pixel, copied out as RGB
+            img = np.asarray(im)[..., ::-1]
+    return img
 
 
 def _check_png_chunks(path: Path, data: bytes) -> None:

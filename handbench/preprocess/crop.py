@@ -386,6 +386,18 @@ BBOX_NEAR_PERCENTILE = 2.0
 BBOX_SLAB_FRACTION = 0.75
 
 
+def bbox_pixel_box(bbox_px, width: int, height: int) -> tuple[int, int, int, int]:
+    """The pixels of a box ``(x, y, w, h)``: every pixel it touches, clipped to the image.
+
+    Returns:
+        ``(u0, u1, v0, v1)`` half-open bounds, as :func:`cube_pixel_box`'s.
+    """
+    x, y, w, h = (float(b) for b in bbox_px)
+    u0, u1 = max(0, math.floor(x)), min(width, math.ceil(x + w))
+    v0, v1 = max(0, math.floor(y)), min(height, math.ceil(y + h))
+    return u0, u1, v0, v1
+
+
 def center_from_bbox(
     depth_mm: np.ndarray,
     bbox_px: tuple[float, float, float, float],
@@ -418,10 +430,8 @@ def center_from_bbox(
         (3,) float64 centre in camera mm, or None when the box holds no depth in range.
     """
     depth_mm = np.asarray(depth_mm)
-    x, y, w, h = (float(b) for b in bbox_px)
     height, width = depth_mm.shape
-    u0, u1 = max(0, math.floor(x)), min(width, math.ceil(x + w))
-    v0, v1 = max(0, math.floor(y)), min(height, math.ceil(y + h))
+    u0, u1, v0, v1 = bbox_pixel_box(bbox_px, width, height)
     if u0 >= u1 or v0 >= v1:
         return None
     window = depth_mm[v0:v1, u0:u1]
