@@ -4,6 +4,8 @@ Per frame (:func:`prepare_frame`): decode the depth image, find the reference ce
 truth, a centre file, a bounding box or the depth centre of mass), crop the cube around it,
 take the centroid ``c`` of the cropped points, sample ``num_points`` of them, and map points and
 joints into the normalised frame (view normalisation, paper eq. 1; docs/preprocessing.md).
+A store's frames are decoded only down to their crop's last row where the corpus's
+``load_depth`` can (:func:`_load_for_crop`); the crop is the same.
 
 Around that (:func:`prepare_store`):
 

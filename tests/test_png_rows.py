@@ -155,3 +155,18 @@ def test_pillow_truncated_images_setting_does_not_hide_damage(tmp_path, monkeypa
     path.write_bytes(data[: len(data) // 2])
     with pytest.raises(InputFormatError, match="truncated PNG"):
         read_png(path, height=H, width=W, channels=1, dtype=np.uint16, rows=5)
+
+
+def test_a_pillow_that_copies_the_buffer_still_gives_the_rows(tmp_path, monkeypatch):
+    from PIL import Image
+
+    def copying_frombuffer(mode, size, data, *args):
+        return Image.frombytes(mode, size, bytes(data), *args)  # not readonly: a copy
+
+    monkeypatch.setattr(Image, "frombuffer", copying_frombuffer)
+    img = _image(1, np.uint16)
+    path = tmp_path / "d.png"
+    _write(path, img)
+    part = read_png(path, height=H, width=W, channels=1, dtype=np.uint16, rows=40)
+    np.testing.assert_array_equal(part[:40], img[:40])
+    assert not part[40:].any()

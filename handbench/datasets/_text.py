@@ -365,9 +365,9 @@ def decode_top_rows(
     PNG compresses and filters an image row after row, so its top decodes on its own, at a cost
     proportional to the rows (the prepare pipeline asks for the rows down to the crop's bottom:
     on average three quarters of a 640x480 HANDS2017 frame). Pillow decodes an image tile cut to
-    those rows. Its PNG reader does not check the CRCs of the image data, so every chunk's CRC
-    is checked here first, as libpng does: a damaged or truncated file is rejected wherever the
-    damage is, decoded or not.
+    those rows, single-channel images straight into the returned array. Its PNG reader does not
+    check the CRCs of the image data, so every chunk's CRC is checked here first, as libpng
+    does: a damaged or truncated file is rejected wherever the damage is, decoded or not.
 
     Args:
         path: the file.
@@ -407,14 +407,18 @@ def decode_top_rows(
         if channels == 1:  # decoded straight into the array: no copy of the image afterwards
             img = np.empty((height, width), dtype)
             img[rows:] = 0
-            im.im = Image.frombuffer(im.mode, im.size, img, "raw", im.mode, 0, 1).im
+            target = Image.frombuffer(im.mode, im.size, img, "raw", im.mode, 0, 1)
+            if target.readonly:  # Pillow maps the array's memory (else it made a copy)
+                im.im = target.im
+            else:
+                img = None
         try:
             im.load()
         except (OSError, ValueError, SyntaxError) as exc:  # the CRCs were right: an encoder's bug
             raise InputFormatError(path, f"corrupt PNG ({exc}); re-extract the dataset") from None
-        if img is None:  # RGB: Pillow holds 4 bytes per pixel, copied out as RGB
-            img = np.asarray(im)[..., ::-1]
-    return img
+        if img is None:  # RGB (Pillow holds 4 bytes per pixel): copied out
+            img = np.asarray(im)
+    return img[..., ::-1] if channels == 3 else img
 
 
 def _check_png_chunks(path: Path, data: bytes) -> None:
