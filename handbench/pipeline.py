@@ -443,7 +443,7 @@ class _Job:
     num_joints: int
     on_error: str
     #: ``load_depth`` takes ``rows=`` (decodes only an image's first rows; see CorpusSpec).
-    decodes_rows: bool = False
+    decodes_rows: bool
 
 
 @dataclass(frozen=True)
