@@ -470,7 +470,7 @@ def _init_worker(job: _Job, parent_pid: int) -> None:
 
     global _WORKER_JOB, _WORKER_ARRAYS
     _WORKER_JOB = job
-    _WORKER_ARRAYS = st.open_frame_arrays(job.store)
+    _WORKER_ARRAYS = None  # opened by the first chunk: a new store may not exist yet
     cv2.setNumThreads(1)  # see _opencv_single_threaded
     warm_heap()
     threading.Thread(target=_exit_without, args=(parent_pid, os.getppid()), daemon=True).start()
@@ -528,8 +528,12 @@ def _opencv_single_threaded():
 
 def _process_chunk(job, chunk, start, records, centers, arrays=None) -> _ChunkResult:
     """Prepare frames ``start .. start + len(records)`` and write them (one zarr chunk)."""
+    global _WORKER_ARRAYS
     job = job or _WORKER_JOB
-    arrays = arrays or _WORKER_ARRAYS
+    if arrays is None:
+        if _WORKER_ARRAYS is None:
+            _WORKER_ARRAYS = st.open_frame_arrays(job.store)
+        arrays = _WORKER_ARRAYS
     n, cfg = len(records), job.config
     p, j = cfg.num_points, job.num_joints
     out = {
@@ -983,7 +987,8 @@ def _pool_context():
     # unsafe. forkserver starts workers fast (they fork from a clean server process).
     if "forkserver" in multiprocessing.get_all_start_methods():
         ctx = multiprocessing.get_context("forkserver")
-        ctx.set_forkserver_preload(["handbench.pipeline"])  # imported once, not per worker
+        # Imported once, not per worker (Pillow: the PNG rows decoder's, 14 ms).
+        ctx.set_forkserver_preload(["handbench.pipeline", "PIL.PngImagePlugin"])
         return ctx
     return multiprocessing.get_context("spawn")
 
@@ -1069,12 +1074,19 @@ def prepare_store(
         main = StoreLock(out, shared=True).acquire()
         locks = [main, StoreLock(out, f"shard-{shard[0]}-of-{shard[1]}.lock").acquire()]
     try:
+        stack = contextlib.ExitStack()
         attrs = st.read_store_attrs(out)
         if attrs is not None and overwrite:
             _say(progress, f"overwriting {out}")
             shutil.rmtree(out)
             attrs = None
+        pool = None
         if attrs is None:
+            # A new store: its worker processes start (fork, import, initialise) while it is
+            # created, instead of after (measured: 30-50 ms per run).
+            new_chunks = len(_chunks_of_shard(-(-len(records) // chunk_frames), shard))
+            if workers > 1 and new_chunks > 1:
+                pool = stack.enter_context(_start_pool(job, min(workers, new_chunks)))
             attrs = _create_atomically(
                 out,
                 frame_ids=[r.frame_id for r in records],
@@ -1096,7 +1108,10 @@ def prepare_store(
         todo = [int(c) for c in mine if not done[c]]
         total = sum(min(chunk, len(records) - c * chunk) for c in mine)
         remaining = sum(min(chunk, len(records) - c * chunk) for c in todo)
-        _run_chunks(job, group, records, centers, todo, chunk, workers, progress, total, remaining)
+        with stack:
+            _run_chunks(
+                job, group, records, centers, todo, chunk, workers, progress, total, remaining, pool
+            )
         if shard is None:
             return _finalize(out, group)
         _say(
@@ -1105,12 +1120,29 @@ def prepare_store(
         )
         return out
     finally:
+        stack.close()  # the pool, when an error came before the chunks ran
         for lock in reversed(locks):
             lock.release()
 
 
-def _run_chunks(job, group, records, centers, todo, chunk, workers, progress, total, remaining):
-    """Process chunks ``todo`` in this process or a pool; mark each done after it is written."""
+def _start_pool(job: _Job, workers: int) -> ProcessPoolExecutor:
+    """A pool of ``workers`` processes, started now: each starts on a task while none is idle."""
+    pool = ProcessPoolExecutor(
+        workers, mp_context=_pool_context(), initializer=_init_worker, initargs=(job, os.getpid())
+    )
+    for _ in range(workers):
+        pool.submit(int)
+    return pool
+
+
+def _run_chunks(
+    job, group, records, centers, todo, chunk, workers, progress, total, remaining, pool=None
+):
+    """Process chunks ``todo`` in this process or a pool; mark each done after it is written.
+
+    ``pool``: workers already started (:func:`_start_pool`), or None to start them here if
+    needed; the caller shuts a given pool down.
+    """
     from tqdm import tqdm
 
     def task(c):
@@ -1136,7 +1168,7 @@ def _run_chunks(job, group, records, centers, todo, chunk, workers, progress, to
         bar.update(result.frames)
 
     try:
-        if workers == 1 or len(todo) <= 1:
+        if pool is None and (workers == 1 or len(todo) <= 1):
             arrays = st.open_frame_arrays(job.store)
             warm_heap()
             with _opencv_single_threaded():
@@ -1145,13 +1177,9 @@ def _run_chunks(job, group, records, centers, todo, chunk, workers, progress, to
                     if errors:
                         break
         else:
-            pool = ProcessPoolExecutor(
-                min(workers, len(todo)),
-                mp_context=_pool_context(),
-                initializer=_init_worker,
-                initargs=(job, os.getpid()),
-            )
-            with pool:
+            with contextlib.ExitStack() as own:
+                if pool is None:
+                    pool = own.enter_context(_start_pool(job, min(workers, len(todo))))
                 pending = set()
                 queue = list(reversed(todo))
                 try:
