@@ -1083,7 +1083,7 @@ def prepare_store(
         pool = None
         if attrs is None:
             # A new store: its worker processes start (fork, import, initialise) while it is
-            # created, instead of after (measured: 30-50 ms per run).
+            # created, instead of after (measured: the first chunks start about 20 ms sooner).
             new_chunks = len(_chunks_of_shard(-(-len(records) // chunk_frames), shard))
             if workers > 1 and new_chunks > 1:
                 pool = stack.enter_context(_start_pool(job, min(workers, new_chunks)))
