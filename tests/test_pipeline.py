@@ -23,7 +23,7 @@ import pytest
 from handbench import pipeline
 from handbench.core.camera import CAMERAS, xyz_to_uvd
 from handbench.core.joints import get_layout
-from handbench.datasets._text import load_depth_uint16
+from handbench.datasets import read_png
 from handbench.datasets.base import CorpusSpec, FrameRecord
 from handbench.errors import HandbenchError, InputFormatError
 from handbench.pipeline import (
@@ -101,9 +101,10 @@ ROWS_ASKED: list = []
 
 
 def load_png_rows(path: Path, rows: int | None = None) -> np.ndarray:
-    """A ``load_depth`` that decodes only the rows asked for (the built-in corpora's decoder)."""
+    """A plug-in's ``load_depth`` that decodes only the rows asked for (the public decoder)."""
     ROWS_ASKED.append(rows)
-    return load_depth_uint16(path, height=CAM.height, width=CAM.width, rows=rows)
+    return read_png(path, height=CAM.height, width=CAM.width, channels=1, dtype=np.uint16,
+                    rows=rows)  # fmt: skip
 
 
 def _unused(*args, **kwargs):  # CorpusSpec.read / prepare are not used by the pipeline

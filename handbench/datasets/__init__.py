@@ -26,7 +26,7 @@ import importlib.metadata
 import warnings
 from pathlib import Path
 
-from handbench.datasets._text import skipped
+from handbench.datasets._text import read_png, skipped
 from handbench.datasets.base import ENTRY_POINT_GROUP, CorpusSpec, FrameRecord
 from handbench.errors import HandbenchError
 
@@ -40,6 +40,7 @@ __all__ = [
     "get_corpus",
     "prepare_corpus",
     "prepare_splits",
+    "read_png",
     "skipped",
 ]
 

@@ -99,7 +99,7 @@ EXPECTED_TREE = f"""{VIDEO_DIR}/Subject_<s>/<action>/<seq>/{DEPTH_DIR}/depth_000
 def load_depth(path: Path, rows: int | None = None) -> np.ndarray:
     """Decode an FHAD depth PNG: (480, 640) uint16 mm, 0 = no data (16-bit, 1 channel).
 
-    ``rows``: decode only the first rows (:func:`~handbench.datasets._text.read_png`).
+    ``rows``: decode only the first rows (:func:`~handbench.datasets.read_png`).
     """
     return load_depth_uint16(path, height=CAMERA.height, width=CAMERA.width, rows=rows)
 

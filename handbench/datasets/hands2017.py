@@ -113,7 +113,7 @@ frame/images/image_D00000001.png ... image_D00295510.png
 def load_depth(path: Path, rows: int | None = None) -> np.ndarray:
     """Decode a HANDS2017 depth PNG: (480, 640) uint16 mm, 0 = no data (16-bit, 1 channel).
 
-    ``rows``: decode only the first rows (:func:`~handbench.datasets._text.read_png`).
+    ``rows``: decode only the first rows (:func:`~handbench.datasets.read_png`).
     """
     return load_depth_uint16(path, height=CAMERA.height, width=CAMERA.width, rows=rows)
 

@@ -93,7 +93,7 @@ def load_depth(path: Path, rows: int | None = None) -> np.ndarray:
 
     Args:
         path: a ``depth_{k}_{NNNNNNN}.png``, 640x480, 3 x 8 bit.
-        rows: decode only the first rows (the others 0; :func:`~handbench.datasets._text.read_png`).
+        rows: decode only the first rows (the others 0; :func:`~handbench.datasets.read_png`).
 
     Returns:
         (480, 640) uint16 depth in mm, 0 = no data: ``B + 256 G`` (OpenCV's BGR order).
