@@ -170,3 +170,16 @@ def test_a_pillow_that_copies_the_buffer_still_gives_the_rows(tmp_path, monkeypa
     part = read_png(path, height=H, width=W, channels=1, dtype=np.uint16, rows=40)
     np.testing.assert_array_equal(part[:40], img[:40])
     assert not part[40:].any()
+
+
+def test_a_big_endian_host_takes_the_whole_decode_for_16_bit(tmp_path, monkeypatch):
+    import sys
+
+    img = _image(1, np.uint16)
+    path = tmp_path / "d.png"
+    _write(path, img)
+    monkeypatch.setattr(sys, "byteorder", "big")
+    assert decode_top_rows(path, 5, height=H, width=W, channels=1, dtype=np.uint16) is None
+    np.testing.assert_array_equal(
+        read_png(path, height=H, width=W, channels=1, dtype=np.uint16, rows=5), img
+    )

@@ -15,6 +15,7 @@ from __future__ import annotations
 import io
 import os
 import re
+import sys
 import warnings
 import zlib
 from collections.abc import Iterable, Iterator
@@ -397,6 +398,7 @@ def decode_top_rows(
             or im.info.get("interlace")  # Adam7: the top rows need every pass
             or len(im.tile) != 1
             or ImageFile.LOAD_TRUNCATED_IMAGES  # a user's setting that hides damage
+            or (im.mode == "I;16" and sys.byteorder != "little")  # Pillow's I;16: little-endian
         ):
             return None
         rows = min(max(rows, 1), height)
