@@ -1108,6 +1108,8 @@ def prepare_store(
         todo = [int(c) for c in mine if not done[c]]
         total = sum(min(chunk, len(records) - c * chunk) for c in mine)
         remaining = sum(min(chunk, len(records) - c * chunk) for c in todo)
+        if pool is None and workers > 1 and len(todo) > 1:
+            pool = stack.enter_context(_start_pool(job, min(workers, len(todo))))
         with stack:
             _run_chunks(
                 job, group, records, centers, todo, chunk, workers, progress, total, remaining, pool
@@ -1136,13 +1138,10 @@ def _start_pool(job: _Job, workers: int) -> ProcessPoolExecutor:
 
 
 def _run_chunks(
-    job, group, records, centers, todo, chunk, workers, progress, total, remaining, pool=None
+    job, group, records, centers, todo, chunk, workers, progress, total, remaining, pool
 ):
-    """Process chunks ``todo`` in this process or a pool; mark each done after it is written.
-
-    ``pool``: workers already started (:func:`_start_pool`), or None to start them here if
-    needed; the caller shuts a given pool down.
-    """
+    """Process chunks ``todo`` in ``pool`` (:func:`_start_pool`, shut down by the caller) or, if
+    None, in this process; mark each done after it is written."""
     from tqdm import tqdm
 
     def task(c):
@@ -1168,7 +1167,7 @@ def _run_chunks(
         bar.update(result.frames)
 
     try:
-        if pool is None and (workers == 1 or len(todo) <= 1):
+        if pool is None:
             arrays = st.open_frame_arrays(job.store)
             warm_heap()
             with _opencv_single_threaded():
@@ -1177,26 +1176,23 @@ def _run_chunks(
                     if errors:
                         break
         else:
-            with contextlib.ExitStack() as own:
-                if pool is None:
-                    pool = own.enter_context(_start_pool(job, min(workers, len(todo))))
-                pending = set()
-                queue = list(reversed(todo))
-                try:
-                    while queue or pending:
-                        # After an error, submit nothing more but let earlier chunks finish, so
-                        # the error reported is the first in frame order, as with one worker.
-                        while queue and not errors and len(pending) < 2 * workers:
-                            pending.add(pool.submit(_process_chunk, None, *task(queue.pop())))
-                        if not pending:
-                            break
-                        finished, pending = wait(pending, return_when=FIRST_COMPLETED)
-                        for fut in finished:
-                            finish(fut.result())
-                except BaseException:
-                    for fut in pending:
-                        fut.cancel()
-                    raise
+            pending = set()
+            queue = list(reversed(todo))
+            try:
+                while queue or pending:
+                    # After an error, submit nothing more but let earlier chunks finish, so
+                    # the error reported is the first in frame order, as with one worker.
+                    while queue and not errors and len(pending) < 2 * workers:
+                        pending.add(pool.submit(_process_chunk, None, *task(queue.pop())))
+                    if not pending:
+                        break
+                    finished, pending = wait(pending, return_when=FIRST_COMPLETED)
+                    for fut in finished:
+                        finish(fut.result())
+            except BaseException:
+                for fut in pending:
+                    fut.cancel()
+                raise
     finally:
         bar.close()
     if errors:
