@@ -168,37 +168,6 @@ def write_fake_hands2017(
 
 
 # --- BigHand2.2M -------------------------------------------------------------------------------
-def write_fake_bighand(root: Path, folders=None, frames: int = 2, seed: int = 0) -> dict:
-    """``Subject_<n>/<a> <b>/image_D%08d.png`` and ``full_annotation/Subject_<n>/<a> <b>.txt``.
-
-    Args:
-        folders: subject number -> view folders (default subjects 1, 2 and 9 with "1 75",
-            "76 150", "ego").
-
-    Returns:
-        frame id -> (21, 3) canonical camera mm.
-    """
-    root = Path(root)
-    folders = folders or {1: ["1 75", "76 150"], 2: ["1 75"], 9: ["ego"]}
-    cam = CAMERAS["bighand"]
-    rng = np.random.default_rng(seed)
-    truth = {}
-    for subject, views in folders.items():
-        for view in views:
-            rel = f"Subject_{subject}/{view}"
-            lines = []
-            for i in range(frames):
-                name = f"image_D{i + 1:08d}.png"
-                joints = random_hand(rng, depth_mm=rng.uniform(450, 900))
-                write_png16(root / rel / name, render_spheres(joints, cam))
-                truth[f"{rel}/{name}"] = joints
-                lines.append(fmt_line(f"{rel}/{name}", joints))
-            ann = root / "full_annotation" / f"Subject_{subject}" / f"{view}.txt"
-            ann.parent.mkdir(parents=True, exist_ok=True)
-            ann.write_text("\n".join(lines) + "\n")
-    return truth
-
-
 # --- FHAD --------------------------------------------------------------------------------------
 FHAD_SEQUENCES = {
     "Subject_1/open_juice_bottle/1": 2,

@@ -8,6 +8,8 @@ corpus options, skip accounting and the one-line errors.
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 from click.testing import CliRunner
@@ -15,11 +17,14 @@ from click.testing import CliRunner
 from handbench.cli import cli, main
 from handbench.core.camera import CAMERAS, xyz_to_uvd
 from handbench.datasets import get_corpus
+from handbench.datasets._text import natural_key
 from handbench.storage import open_prepared
 
 try:
+    import test_datasets_bighand as bighand_tests
     import test_datasets_fakes as fakes
 except ImportError:  # tests/ imported as a package
+    from tests import test_datasets_bighand as bighand_tests
     from tests import test_datasets_fakes as fakes
 
 POINTS = 64
@@ -46,6 +51,8 @@ def run_error(capsys, *args) -> str:
 def check_store(path, dataset, truth, ids, subjects=None, *, root=None):
     """The store holds ``ids`` in order, their ground truth, and points on the depth surface.
 
+    Frames the store skipped are checked for their id only.
+
     ``root`` (default: ``raw/`` beside ``stores/``) is the raw tree the depth images come from.
     """
     store = open_prepared(path)
@@ -57,6 +64,8 @@ def check_store(path, dataset, truth, ids, subjects=None, *, root=None):
     load_depth = get_corpus(dataset).load_depth
     root = root or path.parent.parent / "raw"
     for i, fid in enumerate(ids):
+        if not store.valid[i]:
+            continue
         if truth is not None:
             np.testing.assert_allclose(store.joints_mm[i], truth[fid], atol=1e-3)
             # The normalised joints map back to the same camera mm.
@@ -156,20 +165,26 @@ def test_hands2017_centre_file_skips_invalid_frames(work):
 
 
 # --- BigHand2.2M -------------------------------------------------------------------------------
-def test_bighand_end_to_end_subject_split(work):
-    truth = fakes.write_fake_bighand(work / "raw", {1: ["1 75"], 2: ["ego"], 9: ["76 150"]})
-    run("bighand", "--root", work / "raw", "--out", work / "stores", "--points", POINTS,
-        "-O", "test_subjects=2,9", "-q")  # fmt: skip
-    check_store(
-        work / "stores/bighand-train.zarr", "bighand", truth,
-        [f"Subject_1/1 75/image_D0000000{i}.png" for i in (1, 2)], ["1", "1"],
-    )  # fmt: skip
-    check_store(
-        work / "stores/bighand-test.zarr", "bighand", truth,
-        [f"Subject_{s}/{f}/image_D0000000{i}.png" for s, f in ((2, "ego"), (9, "76 150"))
-         for i in (1, 2)],
-        ["2", "2", "9", "9"],
-    )  # fmt: skip
+def test_bighand_end_to_end_released_layout(work):
+    """Bare indices, suffixed annotation names, README files, frames annotated without an image."""
+    from handbench.synth import write_raw
+
+    write_raw("bighand", work / "raw", frames=24, subjects=3)
+    truth = bighand_tests.annotation_truth(work / "raw")
+    lacking = set(json.loads((work / "raw/handbench_synth.json").read_text())[
+        "annotated_without_image"])  # fmt: skip
+    text = run("bighand", "--root", work / "raw", "--out", work / "stores", "--points", POINTS,
+               "-O", "test_subjects=3", "-q")  # fmt: skip
+    assert "bighand train: 16 frames, 2 skipped" in text
+    assert "  skipped, annotated without an image: 2 frames" in text
+    assert "bighand test: 8 frames, 0 skipped" in text
+    for split, subjects in (("train", {"1", "2"}), ("test", {"3"})):
+        ids = sorted((f for f in truth if f.split("/")[0][8:] in subjects), key=natural_key)
+        store = open_prepared(work / f"stores/bighand-{split}.zarr")
+        assert store.frame_ids.tolist() == ids
+        assert {s["frame_id"] for s in store.skipped} == lacking & set(ids)
+        assert store.valid.tolist() == [f not in lacking for f in ids]
+        check_store(work / f"stores/bighand-{split}.zarr", "bighand", truth, ids)
 
 
 # --- FHAD --------------------------------------------------------------------------------------
@@ -301,10 +316,7 @@ def synth_truth(dataset: str, root) -> dict:
                 name, vals = _numbers_after_png(line)
                 truth[f"{folder}/images/{name}"] = vals.reshape(21, 3)
     elif dataset == "bighand":
-        for ann in sorted((root / "full_annotation").glob("Subject_*/*.txt")):
-            for line in ann.read_text().splitlines():
-                name, vals = _numbers_after_png(line)
-                truth[name] = vals.reshape(21, 3)
+        truth = bighand_tests.annotation_truth(root)
     else:
         for skel in sorted((root / "Hand_pose_annotation_v1").glob("*/*/*/skeleton.txt")):
             seq = skel.parent.relative_to(root / "Hand_pose_annotation_v1").as_posix()
@@ -318,7 +330,8 @@ SYNTH = {
     # dataset: (synthetic writer options, handbench prepare options)
     "nyu": (dict(frames=3, test_frames=4, test_subject2_from=3), []),
     "hands2017": (dict(frames=4, test_frames=4, train_subjects=2, unseen_subjects=2), []),
-    "bighand": (dict(frames=6, subjects=3, view_ranges=2), ["-O", "test_subjects=3"]),
+    "bighand": (dict(frames=6, subjects=3, view_ranges=2, missing_images=0),
+                ["-O", "test_subjects=3"]),
     "fhad": (dict(frames=8, subjects=4, actions=2, sequences=1), []),
 }
 

@@ -164,26 +164,39 @@ def test_hands2017_layout_reads_back_exactly(tmp_path):
 
 # --- BigHand2.2M ----------------------------------------------------------------------------------
 def test_bighand_layout_reads_back_exactly(tmp_path):
-    root = write_raw("bighand", tmp_path / "bh", frames=5, seed=1, subjects=2, view_ranges=2)
-    plan, views = _expected("bighand", frames=5, seed=1, subjects=2, view_ranges=2)
+    kw = dict(frames=5, seed=1, subjects=2, view_ranges=2, missing_images=1)
+    root = write_raw("bighand", tmp_path / "bh", **kw)
+    plan, views = _expected("bighand", **kw)
+    note = "_loc_shift_made_by_qi_20180112_v2.txt"
     ann = sorted((root / "full_annotation").rglob("*.txt"))
     assert [str(p.relative_to(root / "full_annotation")) for p in ann] == [
-        "Subject_1/1 75.txt", "Subject_1/76 150.txt", "Subject_2/1 75.txt", "Subject_2/76 150.txt",
+        f"Subject_1/1 75{note}", f"Subject_1/76 150{note}", "Subject_1/README.txt",
+        f"Subject_2/1 75{note}", f"Subject_2/76 150{note}", "Subject_2/README.txt",
     ]  # fmt: skip
     expected = {job.paths[0]: v[0] for job, v in zip(plan.jobs, views, strict=True)}
-    seen = []
+    seen, unimaged = [], []
     for path in ann:
-        names, joints, raw = _parse_annotation(path)
-        assert all(line.endswith("\t") for line in raw.splitlines())
-        folder = f"{path.parent.name}/{path.stem}"
-        for name, j in zip(names, joints, strict=True):
-            # "Subject_1/1 75/image_D00000001.png": relative to the dataset root.
-            assert name.startswith(folder + "/image_D") and (root / name).is_file()
-            np.testing.assert_array_equal(_read16(root / name), expected[name].depth_mm)
-            np.testing.assert_allclose(j, expected[name].joints_mm, atol=TOL)
+        if path.name == "README.txt":
+            continue
+        raw = path.read_text()
+        folder = f"{path.parent.name}/{path.name.split('_')[0]}"
+        for k, line in enumerate(raw.splitlines(), start=1):
+            index, *numbers = line.split("\t")
+            assert index == f"{k:08d}" and numbers[-1] == "" and len(numbers) == 64
+            name = f"{folder}/image_D{index}.png"
+            np.testing.assert_allclose(
+                np.array(numbers[:-1], float).reshape(21, 3), expected[name].joints_mm, atol=TOL
+            )
+            if (root / name).is_file():
+                np.testing.assert_array_equal(_read16(root / name), expected[name].depth_mm)
+            else:
+                unimaged.append(name)
             seen.append(name)
     assert sorted(seen) == sorted(expected) and len(seen) == 5
-    assert (root / "Subject_1" / "1 75" / "image_D00000001.png").is_file()
+    # One folder of two frames or more has its middle frame annotated but not written.
+    assert unimaged == ["Subject_1/1 75/image_D00000002.png"]
+    marker = json.loads((root / "handbench_synth.json").read_text())
+    assert marker["annotated_without_image"] == unimaged
 
 
 # --- FHAD -----------------------------------------------------------------------------------------

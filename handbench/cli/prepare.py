@@ -22,6 +22,8 @@ GENERIC_KEYWORDS = frozenset(
      "progress"}
 )  # fmt: skip
 
+#: Kinds of skip reason the summary of a prepared store lists.
+SHOW_KINDS = 5
 _NUMBER_RE = re.compile(r"^[-+]?(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?$")
 _PAIR_RE = re.compile(r"^[\w.-]+:[-+]?(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?$")
 
@@ -246,8 +248,12 @@ def prepare(
 
 
 def _summary(dataset: str, split: str, path: Path) -> str:
-    """``nyu test: 8252 frames, 0 skipped (centre gt, cube 300 mm) -> PATH``."""
-    from handbench.storage import open_prepared
+    """``nyu test: 8252 frames, 0 skipped (centre gt, cube 300 mm) -> PATH``.
+
+    Then a line per kind of skip reason (the most frequent five), e.g.
+    ``  skipped, annotated without an image: 12 frames``.
+    """
+    from handbench.storage import open_prepared, skip_kinds
 
     try:
         store = open_prepared(path)
@@ -263,4 +269,9 @@ def _summary(dataset: str, split: str, path: Path) -> str:
     if config.get("cube_mm"):
         details.append(f"cube {config['cube_mm']:g} mm")
     detail = f" ({', '.join(details)})" if details else ""
-    return f"{dataset} {split}: {len(store)} frames, {len(skipped)} skipped{detail} -> {path}"
+    lines = [f"{dataset} {split}: {len(store)} frames, {len(skipped)} skipped{detail} -> {path}"]
+    kinds = list(skip_kinds(skipped).items())
+    lines += [f"  skipped, {kind}: {n} frames" for kind, n in kinds[:SHOW_KINDS]]
+    if len(kinds) > SHOW_KINDS:
+        lines.append(f"  ... {len(kinds) - SHOW_KINDS} more kinds (handbench info {path})")
+    return "\n".join(lines)

@@ -176,6 +176,7 @@ def read_annotation(
     *,
     num_values: int,
     name_column: bool = True,
+    index_names: str | None = None,
     on_error: str = "raise",
     hint: str = "",
 ) -> AnnotationTable:
@@ -189,6 +190,9 @@ def read_annotation(
         path: the file.
         num_values: how many numbers follow the name (63 for 21 joints x xyz).
         name_column: whether lines start with an image name.
+        index_names: a pattern such as ``"image_D{index:08d}.png"``: a first field of digits
+            alone (BigHand2.2M's released files give the bare frame index, ``00000001``) names
+            the image ``index_names.format(index=int(field))``.
         on_error: ``"raise"``: the first malformed line raises :class:`InputFormatError`
             naming ``file:line``; ``"skip"``: malformed lines are listed in ``bad``.
         hint: appended to error messages (what the line should look like).
@@ -215,6 +219,8 @@ def read_annotation(
     for lineno, ln in numbered:
         if name_column:
             name, rest = split_name(ln)
+            if index_names is not None and name.isascii() and name.isdigit():
+                name = index_names.format(index=int(name))
             if not name.lower().endswith(".png"):
                 fail(lineno, None, f"expected an image name ending in .png, found {name!r}")
                 continue

@@ -1,25 +1,34 @@
 """BigHand2.2M (Yuan et al. 2017): reader, facts and ``prepare_bighand``.
 
-Raw tree (``$HANDBENCH_DATA/bighand`` by default)::
+Raw tree as released (``$HANDBENCH_DATA/bighand`` by default)::
 
-    Subject_1/1 75/image_D00000001.png ...       viewpoint-range folders ("1 75", "76 150" ...,
-    Subject_1/76 150/...                         a space in the name); some subjects have "ego"
-    full_annotation/Subject_1/1 75.txt           one line per frame of folder "Subject_1/1 75"
-    full_annotation/Subject_1/76 150.txt
+    Subject_1/1 75/image_D00000001.png ...      viewpoint-range folders ("1 75", "76 150" ...,
+    Subject_1/301 375/...                       a space in the name); some subjects have "ego"
+    full_annotation/Subject_1/301 375_loc_shift_made_by_qi_20180112_v2.txt
+    full_annotation/Subject_1/README.txt        notes, not annotations
 
-Depth: 640x480 single-channel 16-bit PNG in mm (Intel SR300), 0 = no data. An annotation line is
-the image path relative to the root, a tab, then 63 numbers ``x1 y1 z1 ... x21 y21 z21`` in mm,
-camera coordinates with y down (the canonical frame), BigHand joint order (shortened)::
+An annotation file annotates the image folder named by its file name up to the first ``_``
+(``301 375``); the older guessed name ``<folder>.txt`` reads too. Files whose name starts with
+``README`` are not annotations. Sources: the public loaders of the real release
+(LadaOndris/hand-recognition ``src/datasets/bighand/amend_annotations.py``,
+``check_files_existence.py``, ``dataset.py``); see docs/datasets.md.
 
-    Subject_1/1 75/image_D00000001.png\\t-27.57\\t-42.31\\t386.60\\t ... \\t337.78\\t
+A line's first field is the bare frame index, ``00000001`` for ``<folder>/image_D00000001.png``
+(copies rewritten by tools such as ``amend_annotations.py`` give the path relative to the root,
+``Subject_1/301 375/image_D00000001.png``; both read), then 63 numbers ``x1 y1 z1 ... x21 y21
+z21`` in mm, camera coordinates with y down (the canonical frame), BigHand joint order,
+tab-separated with a trailing tab (shortened)::
 
-The layout beyond that is UNCONFIRMED (the release is by request): the annotation folder is
-:data:`ANNOTATION_DIR` (``annotation_dir=`` to change it), one file per image folder named
-``<folder>.txt``, and a line may also give the bare ``image_D%08d.png`` (relative to its folder).
+    00000001\\t-27.57\\t-42.31\\t386.60\\t ... \\t337.78\\t
+
+Annotation files of the release list frames whose image does not exist (their line counts and
+the folders' file counts differ, as ``check_files_existence.py`` reports): such frames are
+skipped with the reason :data:`NO_IMAGE`, counted, and are not an error.
 
 Split (handbench's choice, no official one is published): subjects :data:`TEST_SUBJECTS` are held
-out for ``test``, the others are ``train``; ``all`` reads every subject. Subjects are recorded as
-the bare number (``"1"`` for ``Subject_1``).
+out for ``test``, the others are ``train``; ``all`` reads every subject. No subject count is
+assumed (the paper speaks of 10 subjects, the release's README of 12; UNCONFIRMED). Subjects are
+recorded as the bare number (``"1"`` for ``Subject_1``).
 """
 
 from __future__ import annotations
@@ -52,12 +61,21 @@ HOMEPAGE = "http://icvl.ee.ic.ac.uk/hands17/"
 SPLITS = ("train", "test", "all")
 CAMERA = CAMERAS["bighand"]
 
-#: Folder of the per-folder annotation files (UNCONFIRMED; the release also mentions
-#: ``train_test_annotation``): pass ``annotation_dir=`` to use another.
+#: Folder of the per-folder annotation files, as in the public loaders of the release (which
+#: also holds a ``train_test_annotation`` folder, not read): ``annotation_dir=`` for another.
 ANNOTATION_DIR = "full_annotation"
-#: Suffix of an annotation file; its stem names the image folder it annotates.
+#: Suffix of an annotation file.
 ANNOTATION_SUFFIX = ".txt"
-SUBJECT_GLOB = "Subject_*"
+#: An annotation file's name is its image folder, then this separator and a note
+#: (``301 375_loc_shift_made_by_qi_20180112_v2.txt``), or the folder alone.
+ANNOTATION_NAME_SEPARATOR = "_"
+#: Files beside the annotations that are not annotations (compared case-insensitively).
+NOTES_PREFIX = "readme"
+#: Depth image name of frame ``index`` of a folder (1-based, 8 digits), also what a line's bare
+#: index names.
+IMAGE_PATTERN = "image_D{index:08d}.png"
+#: The skip reason of a frame that an annotation file lists but whose image does not exist.
+NO_IMAGE = "annotated without an image"
 _SUBJECT_RE = re.compile(r"^Subject_(\d+)$")
 _IMAGE_RE = re.compile(r"^image_D\d{8}\.png$")
 
@@ -72,7 +90,7 @@ CUBE_MM = 250.0
 #: (the same sensor and capture), handbench's choice for BigHand2.2M.
 DEPTH_RANGE_MM = (100.0, 1500.0)
 
-LINE_HINT = "expected Subject_<n>/<folder>/image_D%08d.png then 63 numbers x1 y1 z1 ... in mm"
+LINE_HINT = "expected the frame index (00000001) then 63 numbers x1 y1 z1 ... in mm"
 
 CITATION = """@inproceedings{yuan2017bighand,
   author    = {Yuan, Shanxin and Ye, Qi and Stenger, Bj{\\"o}rn and Jain, Siddhant and
@@ -88,7 +106,7 @@ London, {HOMEPAGE}). Unpack the Subject_<n>/ folders and {ANNOTATION_DIR}/ into
 $HANDBENCH_DATA/bighand (or pass --root)."""
 
 EXPECTED_TREE = f"""Subject_<n>/<a> <b>/image_D00000001.png ...  ("Subject_1/1 75", "Subject_3/ego")
-{ANNOTATION_DIR}/Subject_<n>/<a> <b>{ANNOTATION_SUFFIX}   one line per frame: path TAB 63 numbers"""
+{ANNOTATION_DIR}/Subject_<n>/<a> <b>_<note>{ANNOTATION_SUFFIX}   index TAB 63 numbers per frame"""
 
 
 def load_depth(path: Path, rows: int | None = None) -> np.ndarray:
@@ -106,11 +124,15 @@ def _list_images(folder: Path) -> set[str]:
         return {e.name for e in it if _IMAGE_RE.match(e.name)}
 
 
-def _subject_dirs(parent: Path) -> list[str]:
+def _dir_names(parent: Path) -> list[str]:
     if not parent.is_dir():
         return []
-    names = [e.name for e in os.scandir(parent) if e.is_dir() and _SUBJECT_RE.match(e.name)]
-    return sorted(names, key=natural_key)
+    with os.scandir(parent) as it:
+        return [e.name for e in it if e.is_dir()]
+
+
+def _subject_dirs(parent: Path) -> list[str]:
+    return sorted((n for n in _dir_names(parent) if _SUBJECT_RE.match(n)), key=natural_key)
 
 
 def _shown(names) -> str:
@@ -118,21 +140,60 @@ def _shown(names) -> str:
     return ", ".join(names[:3]) + (f" and {len(names) - 3} more" if len(names) > 3 else "")
 
 
+def annotation_folder(stem: str, folders) -> str:
+    """The image folder that annotation file ``<stem>.txt`` annotates.
+
+    The folder named ``stem``, else the longest of ``folders`` that ``stem`` starts with followed
+    by ``_``, else ``stem`` up to its first ``_`` (the public loaders' rule).
+
+    Example:
+        >>> annotation_folder("301 375_loc_shift_made_by_qi_20180112_v2", ["1 75", "301 375"])
+        '301 375'
+    """
+    sep = ANNOTATION_NAME_SEPARATOR
+    if stem in folders:
+        return stem
+    prefixed = [f for f in folders if stem.startswith(f + sep)]
+    return max(prefixed, key=len) if prefixed else stem.split(sep, 1)[0]
+
+
+def _is_annotation_file(entry: os.DirEntry) -> bool:
+    return (
+        entry.name.endswith(ANNOTATION_SUFFIX)
+        and not entry.name.lower().startswith(NOTES_PREFIX)
+        and entry.is_file()
+    )
+
+
 def discover(root: Path, annotation_dir: str = ANNOTATION_DIR) -> list[tuple[str, str, Path]]:
     """The annotated image folders: ``(subject, "Subject_<n>/<folder>", annotation file)``.
 
     In natural order (subject 2 before 10; ``1 75`` before ``76 150`` before ``ego``).
+
+    Raises:
+        HandbenchError: the tree is missing, or two annotation files name one image folder.
     """
     root = Path(root)
     ann_root = root / annotation_dir
     found = []
     for subj in _subject_dirs(ann_root):
-        files = [p for p in (ann_root / subj).iterdir() if p.suffix == ANNOTATION_SUFFIX]
-        for p in sorted(files, key=lambda p: natural_key(p.stem)):
-            found.append((subject_number(subj), f"{subj}/{p.stem}", p))
+        with os.scandir(ann_root / subj) as it:
+            files = [Path(e.path) for e in it if _is_annotation_file(e)]
+        folders = _dir_names(root / subj)
+        by_folder: dict[str, Path] = {}
+        for p in sorted(files, key=lambda p: natural_key(p.name)):
+            folder = annotation_folder(p.stem, folders)
+            if folder in by_folder:
+                raise HandbenchError(
+                    f"{by_folder[folder].name} and {p.name} in {ann_root / subj} both annotate "
+                    f"{root / subj / folder}: keep one of them there"
+                )
+            by_folder[folder] = p
+        for folder in sorted(by_folder, key=natural_key):
+            found.append((subject_number(subj), f"{subj}/{folder}", by_folder[folder]))
     missing = []
     if not found:
-        missing.append(f"{annotation_dir}/Subject_<n>/<a> <b>{ANNOTATION_SUFFIX}")
+        missing.append(f"{annotation_dir}/Subject_<n>/<a> <b>_<note>{ANNOTATION_SUFFIX}")
     if not _subject_dirs(root):
         missing.append("Subject_<n>/<a> <b>/image_D*.png")
     if missing:
@@ -214,20 +275,23 @@ def read(
         for name in sorted(_list_images(root / rel)):
             fid = f"{rel}/{name}"
             yield skipped(
-                fid, root / fid, f"{root / rel}: no annotation file {rel}{ANNOTATION_SUFFIX}",
+                fid, root / fid, f"{root / rel}: no annotation file for it in {annotation_dir}",
                 subject=subject,
             )  # fmt: skip
 
 
 def _folder_records(root: Path, subject: str, rel: str, ann_path: Path, on_error: str):
     """Records of one image folder, in its annotation file's line order."""
-    table = read_annotation(ann_path, num_values=NUM_VALUES, on_error=on_error, hint=LINE_HINT)
+    table = read_annotation(
+        ann_path, num_values=NUM_VALUES, index_names=IMAGE_PATTERN, on_error=on_error,
+        hint=LINE_HINT,
+    )  # fmt: skip
     present = _list_images(root / rel)
     joints = table.values.reshape(-1, BIGHAND21.num_joints, 3)
     entries = []
     for lineno, name, i, msg in table.entries():
         if name is not None:
-            # The line names the image relative to the root, or (lenient) to its folder.
+            # The line names the image by index, relative to the root, or (lenient) bare.
             folder, _, base = name.replace("\\", "/").rpartition("/")
             if folder and folder != rel:
                 msg = msg or f"{name} is not in folder {rel!r}, which this file annotates"
@@ -235,22 +299,11 @@ def _folder_records(root: Path, subject: str, rel: str, ann_path: Path, on_error
                     raise InputFormatError(ann_path, msg, line=lineno)
             name = base
         entries.append((lineno, name, i, msg))
-    listed = {n for _, n, _, _ in entries if n}
-    lacking, unlisted = listed - present, present - listed
-    problems = []
-    if lacking:
-        problems.append(
-            f"{ann_path} lists {len(lacking)} frames without a depth image in {root / rel} "
-            f"({_shown(lacking)})"
-        )
-    if unlisted:
-        problems.append(
-            f"{root / rel} holds {len(unlisted)} depth images that {ann_path} does not list "
-            f"({_shown(unlisted)})"
-        )
-    if problems and on_error == "raise":
+    unlisted = present - {n for _, n, _, _ in entries if n}
+    if unlisted and on_error == "raise":
         raise HandbenchError(
-            "; ".join(problems) + "; re-extract the dataset or pass --on-error skip"
+            f"{root / rel} holds {len(unlisted)} depth images that {ann_path} does not list "
+            f"({_shown(unlisted)}); re-extract the dataset or pass --on-error skip"
         )
     for lineno, name, i, msg in entries:
         where = f"{ann_path}:{lineno}"
@@ -259,9 +312,13 @@ def _folder_records(root: Path, subject: str, rel: str, ann_path: Path, on_error
             continue
         fid = f"{rel}/{name}"
         path = root / fid
-        reason = f"{where}: {msg}" if msg else None
-        if reason is None and name not in present:
-            reason = f"{path}: depth image missing (listed in {where})"
+        if msg:
+            reason = f"{where}: {msg}"
+        elif name not in present:
+            # Normal in the release: its files list frames that were not shipped.
+            reason = f"{where}: {NO_IMAGE} ({path})"
+        else:
+            reason = None
         if reason is not None:
             yield skipped(fid, path, reason, subject=subject)
             continue

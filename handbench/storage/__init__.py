@@ -12,6 +12,7 @@ from handbench.storage.store import (
     is_store,
     open_prepared,
     read_store_attrs,
+    skip_kinds,
     store_summary,
 )
 
@@ -23,5 +24,6 @@ __all__ = [
     "is_store",
     "open_prepared",
     "read_store_attrs",
+    "skip_kinds",
     "store_summary",
 ]

@@ -38,6 +38,7 @@ from __future__ import annotations
 
 import functools
 import json
+import re
 import time
 import warnings
 from collections.abc import Sequence
@@ -474,6 +475,33 @@ def _mtime_utc(path: Path) -> str:
     return time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime(path.stat().st_mtime))
 
 
+def skip_kinds(skipped) -> dict[str, int]:
+    """How many skipped frames share each reason, the reasons without their places.
+
+    A reason is ``"<file>[:<line>]: <what> (<detail>)"``; its kind is ``<what>``: the leading
+    places (parts holding a path separator) and a trailing parenthesis removed.
+
+    Args:
+        skipped: ``{"frame_id", "reason"}`` entries (a store's ``skipped`` list).
+
+    Returns:
+        kind -> frames, most frequent first.
+
+    Example:
+        >>> skip_kinds([{"frame_id": "a", "reason": "/d/x.txt:2: annotated without an image "
+        ...              "(/d/a.png)"}, {"frame_id": "b", "reason": "empty crop"}])
+        {'annotated without an image': 1, 'empty crop': 1}
+    """
+    counts: dict[str, int] = {}
+    for entry in skipped:
+        parts = str(entry["reason"]).split(": ")
+        while len(parts) > 1 and ("/" in parts[0] or "\\" in parts[0]):
+            parts.pop(0)
+        kind = re.sub(r" \([^()]*\)$", "", ": ".join(parts))
+        counts[kind] = counts.get(kind, 0) + 1
+    return dict(sorted(counts.items(), key=lambda kv: -kv[1]))
+
+
 def store_summary(path: str | Path) -> dict:
     """What a store holds, complete or not (``handbench info``), as a JSON-ready dict.
 
@@ -482,7 +510,8 @@ def store_summary(path: str | Path) -> dict:
     ``num_points``, ``num_joints``, ``has_joints``, ``config``, ``config_hash``, ``version``,
     ``written_utc`` (when the store's attributes were last written: its completion, for a
     complete store), ``camera``, ``center_sources`` (source -> frames),
-    ``skipped`` (list of ``{"frame_id", "reason"}``), ``bytes`` and ``bytes_per_frame``.
+    ``skipped`` (list of ``{"frame_id", "reason"}``), ``skip_kinds`` (:func:`skip_kinds`),
+    ``bytes`` and ``bytes_per_frame``.
     """
     store = open_prepared(path, allow_incomplete=True)
     group = store._group
@@ -525,6 +554,7 @@ def store_summary(path: str | Path) -> dict:
         "camera": store.attrs.get("camera"),
         "center_sources": {str(s): int(n) for s, n in zip(sources, counts, strict=True)},
         "skipped": skipped,
+        "skip_kinds": skip_kinds(skipped),
         "bytes": size,
         "bytes_per_frame": size / num_frames if num_frames else 0.0,
     }
