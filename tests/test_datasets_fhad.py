@@ -92,5 +92,60 @@ def test_missing_tree(tmp_path):
         list(fhad.read(tmp_path, "train"))
     msg = str(info.value)
     assert msg.startswith("FHAD raw tree not found at")
-    assert "Hand_pose_annotation_v1/Subject_<s>/<action>/<seq>/skeleton.txt" in msg
+    assert "Hand_pose_annotation_v1_1 or Hand_pose_annotation_v1/Subject_<s>/<action>/<seq>/" in msg
     assert fhad.HOMEPAGE in msg
+
+
+def test_either_annotation_folder_name_reads(tmp_path):
+    """The release README's Hand_pose_annotation_v1_1 and the example code's ..._v1."""
+    truth = write_fake_fhad(tmp_path, {"Subject_1/pour_milk/1": 2})
+    v1 = [(r.frame_id, r.joints_mm) for r in fhad.read(tmp_path, "train")]
+    assert fhad.annotation_dir(tmp_path) == "Hand_pose_annotation_v1"
+    (tmp_path / "Hand_pose_annotation_v1").rename(tmp_path / "Hand_pose_annotation_v1_1")
+    assert fhad.annotation_dir(tmp_path) == "Hand_pose_annotation_v1_1"
+    records = list(fhad.read(tmp_path, "train"))
+    assert [(r.frame_id, r.joints_mm.tolist()) for r in records] == [
+        (f, j.tolist()) for f, j in v1
+    ]
+    assert sorted(truth) == [f for f, _ in v1]
+    assert "Hand_pose_annotation_v1_1/Subject_1/pour_milk/1/skeleton.txt:1" in records[0].source
+
+
+def test_both_annotation_folders_warn_and_the_readme_name_is_read(tmp_path, capsys):
+    from handbench.cli import main
+
+    write_fake_fhad(tmp_path, {"Subject_1/pour_milk/1": 2})
+    old = tmp_path / "Hand_pose_annotation_v1"
+    new = tmp_path / "Hand_pose_annotation_v1_1"
+    new.mkdir()
+    (old / "Subject_1").rename(new / "Subject_1")
+    (old / "Subject_9/other/1").mkdir(parents=True)
+    (old / "Subject_9/other/1/skeleton.txt").write_text("not read\n")
+    with pytest.warns(UserWarning, match=r"both Hand_pose_annotation_v1_1/ and .*_v1/"):
+        records = list(fhad.read(tmp_path, "train"))
+    assert len(records) == 2 and all("_v1_1/" in r.source for r in records)
+    # The command line shows the warning as one line.
+    with pytest.raises(SystemExit) as exc:
+        main(["prepare", "fhad", "--root", str(tmp_path), "--out", str(tmp_path.parent / f"{tmp_path.name}.zarr"),
+              "--split", "train", "--points", "32", "-q"])  # fmt: skip
+    assert exc.value.code == 0
+    err = [ln for ln in capsys.readouterr().err.splitlines() if ln.strip()]
+    assert err == [f"warning: {tmp_path} holds both Hand_pose_annotation_v1_1/ and "
+                   "Hand_pose_annotation_v1/; reading Hand_pose_annotation_v1_1/ (move the "
+                   "other away to silence this)"]  # fmt: skip
+
+
+def test_an_empty_skeleton_skips_its_sequence(tmp_path):
+    """Some released sequences have no annotated frame ("sequences of size 0")."""
+    write_fake_fhad(tmp_path, {"Subject_1/pour_milk/1": 2, "Subject_1/use_flash/6": 3})
+    skel = tmp_path / "Hand_pose_annotation_v1/Subject_1/use_flash/6/skeleton.txt"
+    skel.write_text("")
+    records = list(fhad.read(tmp_path, "train"))  # not an error under on_error="raise"
+    assert [is_skipped(r) for r in records] == [False, False, True, True, True]
+    assert {r.error for r in records[2:]} == {f"{skel}: {fhad.EMPTY_SKELETON}"}
+    assert records[2].frame_id == "Video_files/Subject_1/use_flash/6/depth/depth_0000.png"
+    # Without depth images either, the sequence is still accounted for, as one entry.
+    for png in (tmp_path / "Video_files/Subject_1/use_flash/6/depth").iterdir():
+        png.unlink()
+    (last,) = list(fhad.read(tmp_path, "train"))[2:]
+    assert last.frame_id == "Video_files/Subject_1/use_flash/6/depth" and is_skipped(last)

@@ -318,8 +318,9 @@ def synth_truth(dataset: str, root) -> dict:
     elif dataset == "bighand":
         truth = bighand_tests.annotation_truth(root)
     else:
-        for skel in sorted((root / "Hand_pose_annotation_v1").glob("*/*/*/skeleton.txt")):
-            seq = skel.parent.relative_to(root / "Hand_pose_annotation_v1").as_posix()
+        # The release README's folder name (the writer's default).
+        for skel in sorted((root / "Hand_pose_annotation_v1_1").glob("*/*/*/skeleton.txt")):
+            seq = skel.parent.relative_to(root / "Hand_pose_annotation_v1_1").as_posix()
             for k, line in enumerate(skel.read_text().splitlines()):
                 vals = np.array(line.split(), dtype=np.float64)
                 truth[f"Video_files/{seq}/depth/depth_{k:04d}.png"] = vals[1:].reshape(21, 3)

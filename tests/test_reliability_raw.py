@@ -63,7 +63,8 @@ def trees(tmp_path_factory):
         ),
         "nyu": write_raw("nyu", base / "nyu", frames=3, test_frames=2, seed=1, progress=False),
         "bighand": write_raw(
-            "bighand", base / "bighand", frames=9, subjects=3, view_ranges=1, seed=1, progress=False
+            "bighand", base / "bighand", frames=9, subjects=3, view_ranges=1, missing_images=0,
+            seed=1, progress=False,
         ),
         "fhad": write_raw(
             "fhad",
@@ -129,7 +130,8 @@ IMAGE_DAMAGE = {
     "wrong-size": (_png_small, ("240, 320", "240x320", "320x240")),
     "8-bit": (_png_8bit, ("8-bit", "uint8", "16-bit")),
     "empty": (_empty, ("empty", "truncated", "corrupt", "cannot decode", "not a png")),
-    "missing": (_missing, ("not found", "missing", "without a depth image", "no depth image")),
+    "missing": (_missing, ("not found", "missing", "without a depth image", "no depth image",
+                           "without an image")),
 }
 
 
@@ -143,13 +145,19 @@ def test_a_damaged_depth_image_is_named_then_skipped(dataset, damage, tree, tmp_
     spoil(image)
     out = tmp_path / "s.zarr"
     extra = ["-O", "test_subjects=3"] if dataset == "bighand" else []
-    line = prepare_error(capsys, *args_for(dataset, root, out), *extra)
-    named = (str(image), frame_id, f"({image.name})", "no depth image for rows 1")  # fhad: row
-    assert any(n in line for n in named), line
-    assert any(w in line.lower() for w in words), line
-    assert not out.exists() or not open_prepared(out, allow_incomplete=True).complete
-
-    text = prepare_ok(*args_for(dataset, root, out), *extra, "--on-error", "skip", "--overwrite")
+    if (dataset, damage) == ("bighand", "missing"):
+        # BigHand2.2M's release annotates frames it does not ship: skipped under raise too.
+        text = prepare_ok(*args_for(dataset, root, out), *extra)
+        assert "  skipped, annotated without an image: 1 frames" in text
+    else:
+        line = prepare_error(capsys, *args_for(dataset, root, out), *extra)
+        named = (str(image), frame_id, f"({image.name})", "no depth image for rows 1")  # fhad
+        assert any(n in line for n in named), line
+        assert any(w in line.lower() for w in words), line
+        assert not out.exists() or not open_prepared(out, allow_incomplete=True).complete
+        text = prepare_ok(
+            *args_for(dataset, root, out), *extra, "--on-error", "skip", "--overwrite"
+        )
     store = open_prepared(out)
     reasons = {s["frame_id"]: s["reason"] for s in store.skipped}
     assert list(reasons) == [frame_id]
@@ -169,8 +177,8 @@ def test_a_damaged_depth_image_is_named_then_skipped(dataset, damage, tree, tmp_
 def _annotation(dataset, root):
     return {
         "hands2017": lambda: root / "training/Training_Annotation.txt",
-        "bighand": lambda: root / "full_annotation/Subject_1/1 75.txt",
-        "fhad": lambda: sorted(root.glob("Hand_pose_annotation_v1/Subject_1/*/*/skeleton.txt"))[0],
+        "bighand": lambda: next(root.glob("full_annotation/Subject_1/1 75_*.txt")),
+        "fhad": lambda: min(root.glob("Hand_pose_annotation_v1_1/Subject_1/*/*/skeleton.txt")),
     }[dataset]()
 
 
@@ -207,7 +215,7 @@ def test_a_bad_annotation_line_is_named_with_its_line_then_skipped(
     assert store.skipped[0]["frame_id"] in info(out)[0]
 
 
-@pytest.mark.parametrize("dataset", ["hands2017", "bighand", "fhad"])
+@pytest.mark.parametrize("dataset", ["hands2017", "bighand"])
 def test_an_empty_annotation_file_is_named_then_its_frames_skipped(dataset, tree, tmp_path, capsys):
     root = tree(dataset)
     ann = _annotation(dataset, root)
@@ -223,10 +231,28 @@ def test_an_empty_annotation_file_is_named_then_its_frames_skipped(dataset, tree
     assert all(str(ann) in s["reason"] for s in store.skipped), store.skipped
     assert store.attrs["num_valid"] + lost == len(store)
     # Every depth image of the split is a frame of the store, prepared or skipped.
-    images = {"hands2017": "training/images/*.png", "bighand": "Subject_[12]/*/*.png",
-              "fhad": "Video_files/Subject_1/*/*/depth/*.png"}[dataset]  # fmt: skip
+    images = {"hands2017": "training/images/*.png", "bighand": "Subject_[12]/*/*.png"}[dataset]
     ids = set(store.frame_ids.tolist())
     assert {p.relative_to(root).as_posix() for p in root.glob(images)} <= ids
+
+
+def test_an_empty_fhad_skeleton_skips_its_sequence(tmp_path):
+    """FHAD ships sequences of size 0: their images are skipped with that reason, no error."""
+    from handbench.datasets import fhad
+
+    root = write_raw("fhad", tmp_path / "fhad", frames=6, subjects=1, actions=1, sequences=2)
+    ann = _annotation("fhad", root)
+    ann.write_bytes(b"")
+    seq = ann.parent.relative_to(root / "Hand_pose_annotation_v1_1").as_posix()
+    text = prepare_ok(*args_for("fhad", root, tmp_path / "s.zarr"))
+    store = open_prepared(tmp_path / "s.zarr")
+    images = sorted(root.glob(f"Video_files/{seq}/depth/*.png"))
+    assert {s["frame_id"] for s in store.skipped} == {
+        p.relative_to(root).as_posix() for p in images
+    }
+    assert all(s["reason"] == f"{ann}: {fhad.EMPTY_SKELETON}" for s in store.skipped)
+    assert f"  skipped, {fhad.EMPTY_SKELETON}: {len(images)} frames" in text
+    assert store.attrs["num_valid"] == len(store) - len(images) > 0
 
 
 # --- NYU joint_data.mat -------------------------------------------------------------------------

@@ -205,11 +205,11 @@ def test_fhad_layout_reads_back_exactly(tmp_path):
     root = write_raw("fhad", tmp_path / "fhad", **kw)
     plan, views = _expected("fhad", **kw)
     expected = {job.paths[0]: v[0] for job, v in zip(plan.jobs, views, strict=True)}
-    skeletons = sorted((root / "Hand_pose_annotation_v1").rglob("skeleton.txt"))
+    skeletons = sorted((root / "Hand_pose_annotation_v1_1").rglob("skeleton.txt"))
     assert len(skeletons) == 4  # 2 subjects x 1 action x 2 sequences
     total = 0
     for skel in skeletons:
-        rel = skel.parent.relative_to(root / "Hand_pose_annotation_v1")
+        rel = skel.parent.relative_to(root / "Hand_pose_annotation_v1_1")
         rows = [ln.split(" ") for ln in skel.read_text().splitlines()]
         depth_dir = root / "Video_files" / rel / "depth"
         assert sorted(p.name for p in depth_dir.iterdir()) == [
@@ -248,7 +248,8 @@ def test_non_empty_output_is_refused_unless_it_is_ours_and_overwrite_is_given(tm
         write_raw("fhad", out, frames=2, seed=0)
     write_raw("fhad", out, frames=3, seed=1, subjects=1, actions=1, sequences=1, overwrite=True)
     # The old dataset was replaced, not merged.
-    rows = (out / "Hand_pose_annotation_v1/Subject_1/open_juice_bottle/1/skeleton.txt").read_text()
+    skeleton = out / "Hand_pose_annotation_v1_1/Subject_1/open_juice_bottle/1/skeleton.txt"
+    rows = skeleton.read_text()
     assert len(rows.splitlines()) == 3
     foreign = tmp_path / "mine"
     foreign.mkdir()

@@ -10,6 +10,8 @@ from __future__ import annotations
 import importlib
 import logging
 import sys
+import warnings
+from pathlib import Path
 
 import click
 
@@ -61,8 +63,21 @@ def cli():
     """
 
 
+def _show_warning(message, category, filename, lineno, file=None, line=None):
+    """handbench's own warnings as one ``warning: ...`` line; others as Python shows them."""
+    if Path(filename).resolve().is_relative_to(_PACKAGE_DIR):
+        click.echo(f"warning: {message}", err=True)
+    else:
+        _python_show_warning(message, category, filename, lineno, file, line)
+
+
+_PACKAGE_DIR = Path(__file__).resolve().parent.parent
+_python_show_warning = warnings.showwarning
+
+
 def main(argv=None):
     """Console entry point: user errors become one line on stderr and exit status 2."""
+    warnings.showwarning = _show_warning
     try:
         cli.main(args=argv, standalone_mode=False)
     except HandbenchError as exc:

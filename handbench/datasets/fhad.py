@@ -4,7 +4,12 @@ Raw tree (``$HANDBENCH_DATA/fhad`` by default)::
 
     Video_files/Subject_1/open_juice_bottle/1/depth/depth_0000.png ...   640x480 uint16 mm
     Video_files/Subject_1/open_juice_bottle/1/color/color_0000.jpeg ...  (not read)
-    Hand_pose_annotation_v1/Subject_1/open_juice_bottle/1/skeleton.txt
+    Hand_pose_annotation_v1_1/Subject_1/open_juice_bottle/1/skeleton.txt
+
+The annotation folder is ``Hand_pose_annotation_v1_1`` in the release README and
+``Hand_pose_annotation_v1`` in the dataset's example code and other public loaders
+(guiggh/hand_pose_action; hassony2/handobjectconsist ``meshreg/datasets/fhbhands.py``): either is
+read (:data:`ANNOTATION_DIRS`, the README's first when both exist, with a warning).
 
 ``skeleton.txt`` holds one line per frame, ``t x1 y1 z1 ... x21 y21 z21`` (64 columns, mm);
 row k (0-based, blank lines ignored) belongs to ``depth_%04d.png`` k, e.g. (shortened)::
@@ -14,7 +19,9 @@ row k (0-based, blank lines ignored) belongs to ``depth_%04d.png`` k, e.g. (shor
 Although the dataset calls them world coordinates, they project straight onto the depth image
 with the depth intrinsics: they are depth-camera coordinates with y down (the canonical frame),
 in BigHand's joint order. The first column ``t`` (the frame number) is not used: rows are matched
-to depth images by their position in the file, as the dataset's own loader does.
+to depth images by their position in the file, as the dataset's own loader does. An empty
+``skeleton.txt`` (a "sequence of size 0", which hassony2/handobjectconsist's loader allows for)
+skips its sequence with the reason :data:`EMPTY_SKELETON`.
 
 Split (the dataset's cross-subject pose protocol): :data:`TRAIN_SUBJECTS` (1, 3, 4) train, the
 others test; the sequences in :data:`SKIP_SEQUENCES` are left out of every split. Subjects are
@@ -25,6 +32,7 @@ from __future__ import annotations
 
 import os
 import re
+import warnings
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -51,7 +59,10 @@ SPLITS = ("train", "test", "all")
 CAMERA = CAMERAS["fhad"]
 
 VIDEO_DIR = "Video_files"
-ANNOTATION_DIR = "Hand_pose_annotation_v1"
+#: The hand-pose annotation folder, by the names it goes by, the release README's first.
+ANNOTATION_DIRS = ("Hand_pose_annotation_v1_1", "Hand_pose_annotation_v1")
+#: The skip reason of the depth images of a sequence whose skeleton.txt is empty.
+EMPTY_SKELETON = "empty skeleton.txt (a sequence of size 0): no frame of it is annotated"
 SKELETON_FILE = "skeleton.txt"
 DEPTH_DIR = "depth"
 #: Depth image name of frame ``k`` (0-based, 4 digits).
@@ -89,11 +100,12 @@ CITATION = """@inproceedings{garcia2018first,
 }"""
 
 DOWNLOAD = f"""FHAD is released for research on request (see {HOMEPAGE}). Unpack Video_files/ (the
-depth/ folders are enough) and Hand_pose_annotation_v1/ into $HANDBENCH_DATA/fhad (or pass
---root)."""
+depth/ folders are enough) and {ANNOTATION_DIRS[0]}/ (or {ANNOTATION_DIRS[1]}/) into
+$HANDBENCH_DATA/fhad (or pass --root)."""
 
 EXPECTED_TREE = f"""{VIDEO_DIR}/Subject_<s>/<action>/<seq>/{DEPTH_DIR}/depth_0000.png ...
-{ANNOTATION_DIR}/Subject_<s>/<action>/<seq>/{SKELETON_FILE}   one line per depth image"""
+{ANNOTATION_DIRS[0]}/Subject_<s>/<action>/<seq>/{SKELETON_FILE}   a line per depth image
+  (or {ANNOTATION_DIRS[1]}/...)"""
 
 
 def load_depth(path: Path, rows: int | None = None) -> np.ndarray:
@@ -110,9 +122,24 @@ def _dirs(parent: Path) -> list[str]:
     return sorted((e.name for e in os.scandir(parent) if e.is_dir()), key=natural_key)
 
 
-def sequences(root: Path) -> list[str]:
-    """Every annotated sequence ``Subject_<s>/<action>/<seq>``, natural order."""
-    ann_root = Path(root) / ANNOTATION_DIR
+def annotation_dir(root: Path) -> str:
+    """The annotation folder of ``root``: the first of :data:`ANNOTATION_DIRS` that exists.
+
+    Warns when both exist (the other one is not read); the first name when neither does.
+    """
+    present = [d for d in ANNOTATION_DIRS if (Path(root) / d).is_dir()]
+    if len(present) > 1:
+        warnings.warn(
+            f"{root} holds both {present[0]}/ and {present[1]}/; reading {present[0]}/ (move "
+            "the other away to silence this)",
+            stacklevel=2,
+        )
+    return present[0] if present else ANNOTATION_DIRS[0]
+
+
+def sequences(root: Path, ann_dir: str) -> list[str]:
+    """Every annotated sequence ``Subject_<s>/<action>/<seq>`` below ``ann_dir``, natural order."""
+    ann_root = Path(root) / ann_dir
     found = []
     for subj in _dirs(ann_root):
         if not _SUBJECT_RE.match(subj):
@@ -124,11 +151,11 @@ def sequences(root: Path) -> list[str]:
     return found
 
 
-def _check_tree(root: Path) -> list[str]:
-    seqs = sequences(root)
+def _check_tree(root: Path, ann_dir: str) -> list[str]:
+    seqs = sequences(root, ann_dir)
     missing = []
     if not seqs:
-        missing.append(f"{ANNOTATION_DIR}/Subject_<s>/<action>/<seq>/{SKELETON_FILE}")
+        missing.append(f"{' or '.join(ANNOTATION_DIRS)}/Subject_<s>/<action>/<seq>/{SKELETON_FILE}")
     if not any(_SUBJECT_RE.match(d) for d in _dirs(root / VIDEO_DIR)):
         missing.append(f"{VIDEO_DIR}/Subject_<s>/<action>/<seq>/{DEPTH_DIR}/depth_*.png")
     if missing:
@@ -171,7 +198,7 @@ def read(
     """The frames of an FHAD split: subject, action, sequence (natural order), frame order.
 
     Args:
-        root: the raw tree (``Video_files/``, ``Hand_pose_annotation_v1/``).
+        root: the raw tree (``Video_files/``, one of :data:`ANNOTATION_DIRS`).
         split: ``train``, ``test`` or ``all``.
         train_subjects: subjects of ``train`` (default :data:`TRAIN_SUBJECTS`).
         skip_sequences: sequences to leave out (default :data:`SKIP_SEQUENCES`; ``()`` keeps all).
@@ -190,22 +217,30 @@ def read(
         raise HandbenchError(f"unknown FHAD split {split!r}: choose one of {', '.join(SPLITS)}")
     root = Path(root)
     skip = {s.strip("/") for s in (skip_sequences or ())}
-    seqs = [s for s in _check_tree(root) if s not in skip]
+    ann_dir = annotation_dir(root)
+    seqs = [s for s in _check_tree(root, ann_dir) if s not in skip]
     chosen = split_subjects(split, {subject_number(s.split("/", 1)[0]) for s in seqs},
                             train_subjects)  # fmt: skip
     for seq in seqs:
         subject = subject_number(seq.split("/", 1)[0])
         if subject in chosen:
-            yield from _sequence_records(root, seq, subject, on_error)
+            yield from _sequence_records(root, root / ann_dir / seq / SKELETON_FILE, seq,
+                                         subject, on_error)  # fmt: skip
 
 
-def _sequence_records(root: Path, seq: str, subject: str, on_error: str):
-    ann_path = root / ANNOTATION_DIR / seq / SKELETON_FILE
+def _sequence_records(root: Path, ann_path: Path, seq: str, subject: str, on_error: str):
     depth_rel = f"{VIDEO_DIR}/{seq}/{DEPTH_DIR}"
     table = read_annotation(
         ann_path, num_values=NUM_VALUES, name_column=False, on_error=on_error, hint=LINE_HINT
     )
     present = _depth_indices(root / depth_rel)
+    if not len(table) and not table.bad:
+        # The release has sequences of size 0: skipped, with the reason, not an error.
+        reason = f"{ann_path}: {EMPTY_SKELETON}"
+        names = [DEPTH_PATTERN.format(index=k) for k in sorted(present)]
+        for fid in [f"{depth_rel}/{n}" for n in names] or [depth_rel]:
+            yield skipped(fid, root / fid, reason, subject=subject)
+        return
     # Row k of the file is depth image k: number the non-blank lines, good and bad alike.
     rows = sorted(
         [(int(n), i) for i, n in enumerate(table.lines)] + [(b[0], -1) for b in table.bad]

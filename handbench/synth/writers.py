@@ -28,7 +28,7 @@ BigHand2.2M (``write_bighand``), as released::
 FHAD (``write_fhad``)::
 
     Video_files/Subject_1/open_juice_bottle/1/depth/depth_0000.png ...
-    Hand_pose_annotation_v1/Subject_1/open_juice_bottle/1/skeleton.txt     t x1 y1 z1 ... z21
+    Hand_pose_annotation_v1_1/Subject_1/open_juice_bottle/1/skeleton.txt   t x1 y1 z1 ... z21
 
 Every file is written atomically inside a staging folder next to the output, which replaces the
 output in one rename when everything is written, together with ``handbench_synth.json`` (how the
@@ -60,7 +60,7 @@ import numpy as np
 from handbench.core.atomic import atomic_write_bytes, atomic_write_text
 from handbench.core.camera import CAMERAS, canonical_to_native, xyz_to_uvd
 from handbench.core.joints import NYU36, convert_joints
-from handbench.datasets import bighand
+from handbench.datasets import bighand, fhad
 from handbench.errors import HandbenchError
 from handbench.synth import hand as H
 from handbench.synth.render import SENSORS, FrameRequest, assign_subjects, render_frame
@@ -504,10 +504,14 @@ def plan_fhad(
     actions: int | Sequence[str] = 2,
     sequences: int = 2,
     subject_scales: Sequence[float] | None = None,
+    annotation_dir: str = fhad.ANNOTATION_DIRS[0],
     noise: bool = True,
     background: bool = True,
 ) -> Plan:
-    """The FHAD layout: ``Video_files/`` depth and ``Hand_pose_annotation_v1/`` skeletons.
+    """The FHAD layout: ``Video_files/`` depth and ``annotation_dir`` skeletons.
+
+    ``annotation_dir``: one of :data:`handbench.datasets.fhad.ANNOTATION_DIRS` (default the
+    release README's ``Hand_pose_annotation_v1_1``).
 
     Subjects "1".."subjects" (FHAD has 6), ``actions`` real action names (a count takes the first
     of :data:`FHAD_ACTIONS`), ``sequences`` numbered sequences per action. Frames are spread as
@@ -517,6 +521,9 @@ def plan_fhad(
     frames = _count("frames", frames)
     n_subj = _count("subjects", subjects)
     n_seq = _count("sequences", sequences)
+    if annotation_dir not in fhad.ANNOTATION_DIRS:
+        known = ", ".join(fhad.ANNOTATION_DIRS)
+        raise HandbenchError(f"annotation_dir must be one of {known}, not {annotation_dir!r}")
     if isinstance(actions, (int, np.integer)) and not isinstance(actions, bool):
         n_act = _count("actions", actions)
         if n_act > len(FHAD_ACTIONS):
@@ -551,13 +558,13 @@ def plan_fhad(
             # "0 -12.3456 40.1234 512.0000 ..." : frame t, then 63 coordinates.
             text = "".join(format_fhad_line(t, results[k + t].joints_mm[0]) for t in range(c))
             k += c
-            path = root / "Hand_pose_annotation_v1" / f"Subject_{s}" / a / q / "skeleton.txt"
+            path = root / annotation_dir / f"Subject_{s}" / a / q / fhad.SKELETON_FILE
             atomic_write_text(path, text)
 
     summary = {"frames": frames, "subjects": ids, "actions": action_names,
                "sequences": n_seq, "subject_scales": scales,
                "sequence_frames": {f"Subject_{s}/{a}/{q}": c for (s, a, q), c in seqs}}  # fmt: skip
-    return Plan("fhad", jobs, finish, ("Video_files", "Hand_pose_annotation_v1"), summary)
+    return Plan("fhad", jobs, finish, (fhad.VIDEO_DIR, annotation_dir), summary)
 
 
 #: Layout planners by dataset name.
