@@ -125,9 +125,10 @@ def test_both_annotation_folders_warn_and_the_readme_name_is_read(tmp_path, caps
         records = list(fhad.read(tmp_path, "train"))
     assert len(records) == 2 and all("_v1_1/" in r.source for r in records)
     # The command line shows the warning as one line.
+    out = tmp_path.parent / f"{tmp_path.name}.zarr"  # outside the raw tree
     with pytest.raises(SystemExit) as exc:
-        main(["prepare", "fhad", "--root", str(tmp_path), "--out", str(tmp_path.parent / f"{tmp_path.name}.zarr"),
-              "--split", "train", "--points", "32", "-q"])  # fmt: skip
+        main(["prepare", "fhad", "--root", str(tmp_path), "--out", str(out), "--split", "train",
+              "--points", "32", "-q"])  # fmt: skip
     assert exc.value.code == 0
     err = [ln for ln in capsys.readouterr().err.splitlines() if ln.strip()]
     assert err == [f"warning: {tmp_path} holds both Hand_pose_annotation_v1_1/ and "
