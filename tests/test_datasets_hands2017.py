@@ -162,3 +162,26 @@ def test_subject_file_must_match_the_split(tmp_path):
     other = tmp_path / "subjects.txt"
     other.write_text("image_D00000001.png 7\nimage_D00000002.png 8\n")
     assert [r.subject for r in hands2017.read(tmp_path, "test", subjects_file=other)] == ["7", "8"]
+
+
+@pytest.mark.parametrize("train_dir, test_dir", [("Training", "Frame"), ("Training", "frame")])
+def test_either_case_of_the_split_folders_reads(tmp_path, train_dir, test_dir):
+    """``Training/`` (the organisers' code) as well as ``training/``; frame ids stay lower-case."""
+    from handbench.synth import write_raw
+
+    root = write_raw("hands2017", tmp_path / "raw", frames=3, test_frames=2, train_subjects=1,
+                     unseen_subjects=1)  # fmt: skip
+    before = {s: list(hands2017.read(root, s)) for s in ("train", "test")}
+    (root / "training").rename(root / train_dir)
+    (root / "frame").rename(root / test_dir)
+    for split, folder in (("train", train_dir), ("test", test_dir)):
+        after = list(hands2017.read(root, split))
+        assert [r.frame_id for r in after] == [r.frame_id for r in before[split]]
+        assert after[0].frame_id.startswith(hands2017.SPLIT_DIRS[split] + "/images/")
+        for a, b in zip(after, before[split], strict=True):
+            assert a.depth_path == root / folder / "images" / a.frame_id.rsplit("/", 1)[1]
+            assert a.depth_path.is_file() and a.bbox_px == b.bbox_px and a.subject == b.subject
+            np.testing.assert_array_equal(a.joints_mm, b.joints_mm)
+    (root / "training").mkdir()  # both spellings side by side: which one is meant?
+    with pytest.raises(HandbenchError, match=r"holds both training/ and Training/: keep one"):
+        list(hands2017.read(root, "train"))

@@ -9,6 +9,10 @@ Raw tree (``$HANDBENCH_DATA/hands2017`` by default)::
     frame/Test_Annotation.txt                   optional test ground truth (name UNCONFIRMED)
     frame/Test_Subjects.txt                     optional handbench extension (below)
 
+The split folders are found as ``training/`` or ``Training/`` and ``frame/`` or ``Frame/``
+(:data:`SPLIT_DIR_NAMES`: most public loaders, e.g. V2V-PoseNet's, use the lower-case names;
+the organisers' code ``Training/``); frame ids always use the lower-case names.
+
 An annotation line is the image name, then 63 numbers ``x1 y1 z1 ... x21 y21 z21``: mm, camera
 coordinates with y down (already the canonical frame), BigHand joint order, tab-separated with
 (probably) a trailing tab, e.g. (shortened)::
@@ -55,8 +59,12 @@ HOMEPAGE = "http://icvl.ee.ic.ac.uk/hands17/challenge/"
 SPLITS = ("train", "test")
 CAMERA = CAMERAS["hands2017"]
 
-#: Folder of each split below the root.
+#: Folder of each split below the root, as frame ids spell it (the submission's
+#: ``frame\\images\\...`` too).
 SPLIT_DIRS = {"train": "training", "test": "frame"}
+#: The names a split's folder is found under: V2V-PoseNet's and most loaders' ``training/``, the
+#: organisers' ``Training/`` (case matters on Linux disks). Frame ids keep :data:`SPLIT_DIRS`.
+SPLIT_DIR_NAMES = {"train": ("training", "Training"), "test": ("frame", "Frame")}
 IMAGES_DIR = "images"
 TRAIN_ANNOTATION_FILE = "training/Training_Annotation.txt"
 TEST_BBOX_FILE = "frame/BoundingBox.txt"
@@ -118,6 +126,31 @@ def load_depth(path: Path, rows: int | None = None) -> np.ndarray:
     return load_depth_uint16(path, height=CAMERA.height, width=CAMERA.width, rows=rows)
 
 
+def split_dir(root: Path, split: str) -> Path:
+    """The folder of ``split`` under ``root`` as it is spelt on disk (:data:`SPLIT_DIR_NAMES`).
+
+    Raises:
+        HandbenchError: two spellings exist side by side (a case-sensitive disk).
+    """
+    try:
+        names = set(os.listdir(root))
+    except OSError:
+        names = set()
+    found = [n for n in SPLIT_DIR_NAMES[split] if n in names and (Path(root) / n).is_dir()]
+    if len(found) > 1:
+        raise HandbenchError(
+            f"{root} holds both {found[0]}/ and {found[1]}/: keep one HANDS2017 {split} folder"
+        )
+    return Path(root) / (found[0] if found else SPLIT_DIRS[split])
+
+
+def split_path(root: Path, rel: str) -> Path:
+    """``rel`` (spelt with :data:`SPLIT_DIRS`, e.g. :data:`TEST_BBOX_FILE`) as found on disk."""
+    first, _, rest = rel.partition("/")
+    split = {d: s for s, d in SPLIT_DIRS.items()}.get(first)
+    return Path(root) / rel if split is None else split_dir(root, split) / rest
+
+
 def frame_id(split: str, name: str) -> str:
     """``frame/images/image_D00000001.png`` for split ``test`` and ``image_D00000001.png``."""
     return f"{SPLIT_DIRS[split]}/{IMAGES_DIR}/{name}"
@@ -139,10 +172,10 @@ def _shown(names) -> str:
 
 
 def _check_tree(root: Path, split: str) -> None:
-    images = root / SPLIT_DIRS[split] / IMAGES_DIR
+    images = split_dir(root, split) / IMAGES_DIR
     listing = TRAIN_ANNOTATION_FILE if split == "train" else TEST_BBOX_FILE
     missing = []
-    if not (root / listing).is_file():
+    if not split_path(root, listing).is_file():
         missing.append(listing)
     if not images.is_dir() or not _list_images(images):
         missing.append(f"{SPLIT_DIRS[split]}/{IMAGES_DIR}/image_D*.png")
@@ -208,11 +241,11 @@ def read(
     _check_tree(root, split)
     box_errors: dict[int, str] = {}
     if split == "train":
-        ann_path = root / TRAIN_ANNOTATION_FILE
+        ann_path = split_path(root, TRAIN_ANNOTATION_FILE)
         frames = read_annotation(ann_path, num_values=NUM_VALUES, on_error=on_error, hint=LINE_HINT)
         boxes, ann = None, frames
     else:
-        bbox_path = root / TEST_BBOX_FILE
+        bbox_path = split_path(root, TEST_BBOX_FILE)
         frames = read_annotation(bbox_path, num_values=4, on_error=on_error, hint=BBOX_HINT)
         boxes = frames.values
         for i, (_, _, w, h) in enumerate(boxes):
@@ -229,7 +262,7 @@ def read(
 
 def _read_test_annotation(root: Path, test_annotation, on_error: str):
     if test_annotation is None:
-        path = root / TEST_ANNOTATION_FILE
+        path = split_path(root, TEST_ANNOTATION_FILE)
         if not path.is_file():
             return None
     else:
@@ -241,7 +274,7 @@ def _read_test_annotation(root: Path, test_annotation, on_error: str):
 
 def _records(root, split, frames, boxes, box_errors, ann, subjects_file, on_error):
     """Records in the listing's line order (``frames``: the training annotation or the boxes)."""
-    images_dir = root / SPLIT_DIRS[split] / IMAGES_DIR
+    images_dir = split_dir(root, split) / IMAGES_DIR
     present = _list_images(images_dir)
     entries = [(ln, _base_name(n) if n else None, i, msg) for ln, n, i, msg in frames.entries()]
     listed = {n for _, n, _, _ in entries if n}
@@ -286,7 +319,9 @@ def _records(root, split, frames, boxes, box_errors, ann, subjects_file, on_erro
             "; ".join(problems) + "; re-extract the dataset or pass --on-error skip"
         )
 
-    subj_path = Path(subjects_file) if subjects_file is not None else root / SUBJECT_FILES[split]
+    subj_path = (
+        Path(subjects_file) if subjects_file is not None else split_path(root, SUBJECT_FILES[split])
+    )
     if subjects_file is not None and not subj_path.is_file():
         raise HandbenchError(f"subject file not found: {subj_path}")
     subjects = _read_subjects(subj_path, listed, present) if subj_path.is_file() else {}
@@ -297,7 +332,7 @@ def _records(root, split, frames, boxes, box_errors, ann, subjects_file, on_erro
             yield skipped(where, frames.path, f"{where}: {msg}")
             continue
         fid = frame_id(split, name)
-        path = root / fid
+        path = images_dir / name
         subject = subjects.get(name, "")
         reason = f"{where}: {msg}" if msg else box_errors.get(i)
         if reason is None and name not in present:
@@ -325,12 +360,12 @@ def _records(root, split, frames, boxes, box_errors, ann, subjects_file, on_erro
     for name in sorted(unlisted):
         fid = frame_id(split, name)
         yield skipped(
-            fid, root / fid, f"{root / fid}: not listed in {frames.path}",
+            fid, images_dir / name, f"{images_dir / name}: not listed in {frames.path}",
             subject=subjects.get(name, ""),
         )  # fmt: skip
     for name in sorted(stray):
         fid = frame_id(split, name)
-        yield skipped(fid, root / fid, f"{joints_of[name][1]}: frame not in {frames.path}")
+        yield skipped(fid, images_dir / name, f"{joints_of[name][1]}: frame not in {frames.path}")
 
 
 def prepare_hands2017(
