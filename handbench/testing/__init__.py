@@ -5,8 +5,11 @@
   :func:`write_fake_store` writes one as a real prepared store for end-to-end CLI tests.
 - :func:`check_estimator` / :func:`estimator_checks`: the executable estimator contract that a
   third-party estimator runs to prove it plugs into handbench.
+- :func:`check_corpus` / :func:`corpus_checks`: the same for a corpus reader and its raw tree
+  (built-in or plug-in): ids, splits, skip accounting, joints on the depth surface, workers.
 """
 
+from handbench.testing.corpus_checks import CorpusCheckError, check_corpus, corpus_checks
 from handbench.testing.estimator_checks import (
     EstimatorCheckError,
     check_estimator,
@@ -15,9 +18,12 @@ from handbench.testing.estimator_checks import (
 from handbench.testing.fakes import FakePointSet, make_fake_pointset, write_fake_store
 
 __all__ = [
+    "CorpusCheckError",
     "EstimatorCheckError",
     "FakePointSet",
+    "check_corpus",
     "check_estimator",
+    "corpus_checks",
     "estimator_checks",
     "make_fake_pointset",
     "write_fake_store",
