@@ -17,6 +17,7 @@ TREES = {
     "hands2017": dict(frames=6, test_frames=4, train_subjects=2, unseen_subjects=2),
     "bighand": dict(frames=12, subjects=3, view_ranges=2),
     "fhad": dict(frames=10, subjects=4, actions=1, sequences=2),
+    "icvl": dict(frames=8, test_frames=4),
 }
 READ_OPTIONS = {"bighand": {"test_subjects": ("3",)}}
 CHECK_NAMES = [name for name, _ in corpus_checks("nyu", "/nonexistent")]

@@ -36,8 +36,8 @@ def test_every_builtin_spec_is_complete():
 
 
 def test_unknown_name_lists_the_known_ones():
-    with pytest.raises(HandbenchError, match=r"unknown dataset 'icvl': known datasets are nyu, "):
-        get_corpus("icvl")
+    with pytest.raises(HandbenchError, match=r"unknown dataset 'stb': known datasets are nyu, "):
+        get_corpus("stb")
 
 
 def _fake_entry_points(monkeypatch, *eps):

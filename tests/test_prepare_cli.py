@@ -271,13 +271,14 @@ def test_option_errors(work, capsys):
     assert "--split all writes one store per split (train, test): give a folder" in line
     line = run_error(capsys, "fhad", "--root", work / "raw", "--centers", __file__)
     assert "a centre file belongs to one split" in line
-    result = CliRunner().invoke(cli, ["prepare", "icvl"])
-    assert result.exit_code == 2 and "'icvl' is not one of" in result.output
+    result = CliRunner().invoke(cli, ["prepare", "stb"])
+    assert result.exit_code == 2 and "'stb' is not one of" in result.output
 
 
 def test_help_shows_the_corpus_layout():
     text = CliRunner().invoke(cli, ["prepare", "--help"]).output
-    assert "nyu, bighand, fhad, hands2017" in text and "--on-error" in text and "--shard" in text
+    assert "nyu, bighand, fhad, hands2017, icvl" in text
+    assert "--on-error" in text and "--shard" in text
     text = CliRunner().invoke(cli, ["prepare", "nyu", "--help"]).output
     assert "expected raw tree" in text and "test/joint_data.mat" in text
     assert "views" in text and "subject_cube_mm" in text and "jonathantompson" in text

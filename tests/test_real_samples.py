@@ -5,7 +5,7 @@
   OpenCV or Pillow), and against the facts the README gives about them.
 - NYU's reference test centres (V2V-PoseNet's format, 8,252 lines) read as ``--centers`` reads
   them, projected next to the real NYU ground truth in ``../shared/eval-data/nyu/``.
-- ICVL's two test annotation files: their shape (the ICVL reader comes with the ICVL issue).
+- ICVL's two test annotation files: read by the ICVL reader in tests/test_datasets_icvl.py.
 
 Skipped, with the reason, where ``../shared`` is absent (a bare clone).
 """
@@ -144,22 +144,3 @@ def test_real_nyu_centres_refuse_the_other_split():
     ids = [nyu.frame_id("train", 1, i) for i in range(1, 101)]
     with pytest.raises(InputFormatError, match=r"8252 centre lines for 100 frames"):
         read_centers(SAMPLES / "nyu/center_test_refined.txt", ids, CAMERAS["nyu"])
-
-
-@pytest.mark.parametrize("name, lines", [("test_seq_1.txt", 702), ("test_seq_2.txt", 894)])
-def test_real_icvl_test_annotations_have_the_documented_shape(name, lines):
-    """``test_seq_N/image_XXXX.png`` then 16 joints x (u px, v px, d mm), 702 + 894 lines.
-
-    Each line ends in ``\\r\\r\\n`` (a blank line to universal newlines): a reader must count it
-    as one line end.
-    """
-    data = (SAMPLES / "icvl" / name).read_bytes()
-    assert data.count(b"\r\r\n") == data.count(b"\n") == lines
-    text = data.decode("ascii").split("\r\r\n")[:-1]
-    assert len(text) == lines
-    seq = name.removesuffix(".txt")
-    for k, line in enumerate(text):
-        first, *numbers = line.split()
-        assert first == f"{seq}/image_{k:04d}.png" and len(numbers) == 48
-        uvd = np.array(numbers, float).reshape(16, 3)
-        assert (uvd[:, 0] >= 0).all() and (uvd[:, 0] < 320).all() and (uvd[:, 2] > 0).all()

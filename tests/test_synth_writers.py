@@ -263,8 +263,8 @@ def test_non_empty_output_is_refused_unless_it_is_ours_and_overwrite_is_given(tm
 
 
 def test_bad_arguments_are_one_line_errors(tmp_path):
-    with pytest.raises(HandbenchError, match="unknown dataset 'icvl'"):
-        write_raw("icvl", tmp_path / "x", frames=1)
+    with pytest.raises(HandbenchError, match="unknown dataset 'stb'"):
+        write_raw("stb", tmp_path / "x", frames=1)
     with pytest.raises(HandbenchError, match="option 'test_frames' does not apply to the bighand"):
         write_raw("bighand", tmp_path / "x", frames=1, test_frames=1)
     with pytest.raises(HandbenchError, match="frames must be an integer >= 1"):
@@ -272,7 +272,7 @@ def test_bad_arguments_are_one_line_errors(tmp_path):
     with pytest.raises(HandbenchError, match="seen_subjects"):
         write_raw("hands2017", tmp_path / "x", frames=1, train_subjects=1, seen_subjects=2)
     assert not (tmp_path / "x").exists()
-    assert set(WRITERS) == {"nyu", "hands2017", "bighand", "fhad"}
+    assert set(WRITERS) == {"nyu", "hands2017", "bighand", "fhad", "icvl"}
 
 
 H17_FIRST = "frame/images/image_D00000001.png"
@@ -317,7 +317,7 @@ def test_cli_no_noise_gives_exact_depth(tmp_path):
 @pytest.mark.parametrize(
     ("argv", "message"),
     [
-        (["synth", "icvl", "--out", "X"], "unknown dataset 'icvl'"),
+        (["synth", "stb", "--out", "X"], "unknown dataset 'stb'"),
         (["synth", "bighand", "--out", "X", "--test-frames", "3"], "--test-frames does not apply"),
         (["synth", "fhad", "--out", "X", "--frames", "-1"], "frames must be an integer >= 1"),
     ],

@@ -9,8 +9,6 @@ import click
 
 from handbench.errors import HandbenchError
 
-_DATASETS = ("nyu", "hands2017", "bighand", "fhad")
-
 
 @click.command(context_settings={"help_option_names": ["-h", "--help"]})
 @click.argument("dataset", metavar="DATASET")
@@ -19,13 +17,14 @@ _DATASETS = ("nyu", "hands2017", "bighand", "fhad")
     help="Dataset root to create (must be new or empty, or written earlier with --overwrite).",
 )  # fmt: skip
 @click.option("--frames", type=int, default=200, show_default=True,
-              help="Frames to write (nyu, hands2017: training frames).")  # fmt: skip
+              help="Frames to write (nyu, hands2017, icvl: training frames).")  # fmt: skip
 @click.option("--test-frames", type=int, default=None,
-              help="nyu, hands2017: test frames [default: a quarter of --frames].")  # fmt: skip
+              help="nyu, hands2017, icvl: test frames [default: a quarter of --frames].",
+              )  # fmt: skip
 @click.option("--seed", type=int, default=0, show_default=True,
               help="Random seed: the same command writes the same bytes.")  # fmt: skip
 @click.option("--subjects", type=int, default=None,
-              help="bighand, fhad: subjects; hands2017: training subjects.")  # fmt: skip
+              help="bighand, fhad: subjects; hands2017, icvl: training subjects.")  # fmt: skip
 @click.option("--unseen-subjects", type=int, default=None,
               help="hands2017: test subjects not in training, with other hand scales.")  # fmt: skip
 @click.option("--no-noise", is_flag=True, help="Exact depth: no sensor noise, no missing pixels.")
@@ -37,7 +36,7 @@ _DATASETS = ("nyu", "hands2017", "bighand", "fhad")
 @click.option("--quiet", "-q", is_flag=True, help="No progress bar.")
 def synth(dataset, out_dir, frames, test_frames, seed, subjects, unseen_subjects, no_noise,
           no_background, workers, overwrite, quiet):  # fmt: skip
-    """Write a synthetic DATASET (nyu, hands2017, bighand, fhad) in its exact raw layout.
+    """Write a synthetic DATASET (nyu, hands2017, bighand, fhad, icvl) in its exact raw layout.
 
     Rendered depth images and their ground truth, readable by `handbench prepare DATASET
     --root RAW_DIR`, so every reader, the demo and the tests run without the licensed data.
@@ -47,16 +46,17 @@ def synth(dataset, out_dir, frames, test_frames, seed, subjects, unseen_subjects
       handbench synth hands2017 --out data/h17 --frames 2000 --test-frames 500
       handbench synth nyu --out data/nyu --frames 300 --seed 1 --no-noise
     """
-    from handbench.synth.writers import write_raw, writer_options
+    from handbench.synth.writers import WRITERS, write_raw, writer_options
 
-    if dataset not in _DATASETS:
+    if dataset not in WRITERS:
         raise HandbenchError(
-            f"unknown dataset {dataset!r} for synth: choose one of {', '.join(_DATASETS)}"
+            f"unknown dataset {dataset!r} for synth: choose one of {', '.join(WRITERS)}"
         )
     options: dict = {"noise": not no_noise, "background": not no_background}
     given = {
         "--test-frames": ("test_frames", test_frames),
-        "--subjects": ("train_subjects" if dataset == "hands2017" else "subjects", subjects),
+        "--subjects": ("train_subjects" if dataset in ("hands2017", "icvl") else "subjects",
+                       subjects),
         "--unseen-subjects": ("unseen_subjects", unseen_subjects),
     }
     for flag, (name, value) in given.items():

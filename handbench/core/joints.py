@@ -218,12 +218,26 @@ _MSRA_TO_BH = np.array(
 )
 
 
+def _bighand_to_icvl16_matrix() -> np.ndarray:
+    """(16, 21) weights: ICVL's palm as the mean of the wrist and the four finger MCPs; each
+    finger's root, mid and tip as BigHand's MCP, PIP and TIP (handbench's choice, used by the
+    synthetic ICVL writer; ICVL's own points are annotated, not derived)."""
+    m = np.zeros((ICVL16.num_joints, BIGHAND21.num_joints))
+    b = BIGHAND21.index
+    m[0, [b("Wrist"), b("IMCP"), b("MMCP"), b("RMCP"), b("PMCP")]] = 0.2
+    for f, c in enumerate("TIMRP"):
+        for k, s in enumerate(("MCP", "PIP", "TIP")):
+            m[1 + 3 * f + k, b(f"{c}{s}")] = 1.0
+    return m
+
+
 def convert_joints(joints: np.ndarray, src: str, dst: str) -> np.ndarray:
     """Convert joints between layouts, where the conversion is defined.
 
     Defined: bighand21 -> nyu36 (derived points, see :func:`_bighand_to_nyu36_matrix`),
     nyu36 -> bighand21 (its exact left inverse), nyu36 -> nyu14, msra21 <-> bighand21 (the same
-    21 anatomical points in another order), and any layout to itself.
+    21 anatomical points in another order), bighand21 -> icvl16 (see
+    :func:`_bighand_to_icvl16_matrix`), and any layout to itself.
 
     Args:
         joints: (..., J_src, 3) in any frame and unit.
@@ -248,4 +262,6 @@ def convert_joints(joints: np.ndarray, src: str, dst: str) -> np.ndarray:
         return out
     if (src, dst) == ("bighand21", "msra21"):
         return joints[..., _MSRA_TO_BH, :]
+    if (src, dst) == ("bighand21", "icvl16"):
+        return np.einsum("kj,...jc->...kc", _bighand_to_icvl16_matrix(), joints)
     raise HandbenchError(f"no conversion is defined from joint layout {src!r} to {dst!r}")

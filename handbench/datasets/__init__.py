@@ -1,9 +1,10 @@
 """The corpora handbench reads, and the generic ``prepare`` driver behind ``prepare_<corpus>``.
 
-Built-in corpora: ``nyu``, ``bighand``, ``fhad``, ``hands2017`` (one module each, holding its facts
-as a :class:`CorpusSpec`, its reader and its ``prepare_<corpus>``). Plug-ins add more through the
-entry-point group ``handbench.datasets`` (:data:`~handbench.datasets.base.ENTRY_POINT_GROUP`);
-each entry point names a :class:`CorpusSpec` (or a function returning one), e.g. in the
+Built-in corpora: ``nyu``, ``bighand``, ``fhad``, ``hands2017``, ``icvl`` (one module each,
+holding its facts as a :class:`CorpusSpec`, its reader and its ``prepare_<corpus>``). Plug-ins
+add more through the entry-point group ``handbench.datasets``
+(:data:`~handbench.datasets.base.ENTRY_POINT_GROUP`); each entry point names a
+:class:`CorpusSpec` (or a function returning one), e.g. in the
 plug-in's ``pyproject.toml``::
 
     [project.entry-points."handbench.datasets"]
@@ -50,6 +51,7 @@ BUILTIN_CORPORA: dict[str, str] = {
     "bighand": "handbench.datasets.bighand:SPEC",
     "fhad": "handbench.datasets.fhad:SPEC",
     "hands2017": "handbench.datasets.hands2017:SPEC",
+    "icvl": "handbench.datasets.icvl:SPEC",
 }
 
 _loaded: dict[str, CorpusSpec] = {}

@@ -426,9 +426,11 @@ KINECT_V1 = SensorModel(
     "kinect1", noise_base_mm=0.5, noise_quad_mm=1.6, dropout=0.005, edge_dropout=0.6,
     max_range_mm=4000.0,
 )  # fmt: skip
-#: The sensor model per dataset camera.
+#: The sensor model per dataset camera (ICVL's and MSRA's time-of-flight cameras, Creative's
+#: Senz3D / Interactive Gesture Camera, are approximated by the SR300 model: handbench's choice).
 SENSORS: dict[str, SensorModel] = {
-    "nyu": KINECT_V1, "bighand": SR300, "hands2017": SR300, "fhad": SR300,
+    "nyu": KINECT_V1, "bighand": SR300, "hands2017": SR300, "fhad": SR300, "icvl": SR300,
+    "msra": SR300,
 }  # fmt: skip
 
 
@@ -554,6 +556,8 @@ class FrameRequest:
         background: add a background plane.
         views_deg: yaw of each camera about the palm centre (NYU's three Kinects:
             ``(0, +a, -a)``); one view by default.
+        depth_range_mm: (near, far) depths of the hand's joints (the 320x240 corpora, ICVL and
+            MSRA, hold nearer hands than the default).
     """
 
     seed: int
@@ -565,6 +569,7 @@ class FrameRequest:
     sensor: SensorModel | None = None
     background: bool = True
     views_deg: tuple[float, ...] = (0.0,)
+    depth_range_mm: tuple[float, float] = H.DEPTH_RANGE_MM
 
 
 @dataclass(frozen=True)
@@ -647,7 +652,9 @@ def render_frame(req: FrameRequest) -> list[RenderedView]:
     """
     shape = H.hand_shape(req.subject, req.scale)
     turned = tuple(H.view_rotation(a) for a in req.views_deg if a != 0.0)
-    pose = H.sample_pose(_rng(req, 0), shape, req.camera, views=turned)
+    pose = H.sample_pose(
+        _rng(req, 0), shape, req.camera, views=turned, depth_range_mm=req.depth_range_mm
+    )
     pivot = H.palm_centre_mm(shape, pose)
     out = []
     for k, yaw in enumerate(req.views_deg):

@@ -43,6 +43,7 @@ number of ``workers``.
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import inspect
 import io
 import json
@@ -58,9 +59,9 @@ import cv2
 import numpy as np
 
 from handbench.core.atomic import atomic_write_bytes, atomic_write_text
-from handbench.core.camera import CAMERAS, canonical_to_native, xyz_to_uvd
+from handbench.core.camera import CAMERAS, canonical_to_native, uvd_to_xyz, xyz_to_uvd
 from handbench.core.joints import NYU36, convert_joints
-from handbench.datasets import bighand, fhad
+from handbench.datasets import bighand, fhad, icvl
 from handbench.errors import HandbenchError
 from handbench.synth import hand as H
 from handbench.synth.render import SENSORS, FrameRequest, assign_subjects, render_frame
@@ -106,7 +107,7 @@ BBOX_JITTER_PX = 3
 
 # Stream ids (see FrameRequest): independent frame sequences per split.
 _STREAMS = {"nyu/train": 11, "nyu/test": 12, "hands2017/train": 21, "hands2017/test": 22,
-            "bighand": 31, "fhad": 41}  # fmt: skip
+            "bighand": 31, "fhad": 41, "icvl/train": 51, "icvl/test": 52, "msra": 61}  # fmt: skip
 
 
 def format_annotation_line(name: str, joints_mm: np.ndarray) -> str:
@@ -136,12 +137,15 @@ class FrameJob:
         paths: the depth image of each view, relative to the dataset root (POSIX).
         encoding: ``"nyu"`` (3 x 8-bit, depth = (G << 8) | B) or ``"png16"`` (16-bit mm).
         bbox: also compute the HANDS2017 detector-like box of the hand.
+        rotate_deg: turn the rendered image (and its joints) in its plane by this angle about
+            the principal point, as ICVL's rotated training copies are.
     """
 
     request: FrameRequest
     paths: tuple[str, ...]
     encoding: str = "png16"
     bbox: bool = False
+    rotate_deg: float = 0.0
 
 
 @dataclass
@@ -209,9 +213,33 @@ def hand_bbox(labels: np.ndarray, rng: np.random.Generator) -> tuple[int, int, i
     return (x0, y0, x1 - x0, y1 - y0)
 
 
+def rotate_in_plane(
+    depth_mm: np.ndarray, joints_mm: np.ndarray, camera, angle_deg: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """A depth image and its joints turned by ``angle_deg`` about the principal point.
+
+    The image is resampled (nearest pixel, 0 outside); the joints' pixels turn the same way and
+    keep their depth, so they stay on the surface they were on.
+
+    Returns:
+        (H, W) uint16 depth and (J, 3) joints in canonical camera mm.
+    """
+    m = cv2.getRotationMatrix2D((camera.cx, camera.cy), angle_deg, 1.0)
+    turned = cv2.warpAffine(depth_mm, m, (camera.width, camera.height), flags=cv2.INTER_NEAREST,
+                            borderMode=cv2.BORDER_CONSTANT, borderValue=0)  # fmt: skip
+    uvd = xyz_to_uvd(joints_mm, camera)
+    uvd[:, :2] = uvd[:, :2] @ m[:, :2].T + m[:, 2]
+    return turned, uvd_to_xyz(uvd, camera)
+
+
 def render_job(job: FrameJob) -> tuple[list, JobResult]:
     """Render a job: the encoded image bytes of each view and the :class:`JobResult`."""
     views = render_frame(job.request)
+    if job.rotate_deg:
+        cam = job.request.camera
+        turned = [rotate_in_plane(v.depth_mm, v.joints_mm, cam, job.rotate_deg) for v in views]
+        views = [dataclasses.replace(v, depth_mm=d, joints_mm=j)
+                 for v, (d, j) in zip(views, turned, strict=True)]  # fmt: skip
     encode = encode_nyu_png if job.encoding == "nyu" else encode_png16
     blobs = [encode(v.depth_mm) for v in views]
     result = JobResult(joints_mm=[v.joints_mm for v in views])
@@ -233,11 +261,12 @@ def _run_chunk(root: str, jobs: list) -> list:
     return [_run_job(root, j) for j in jobs]
 
 
-def _request(seed, stream, index, subject, scale, camera_name, noise, background, views=(0.0,)):
+def _request(seed, stream, index, subject, scale, camera_name, noise, background, views=(0.0,),
+             depth_range_mm=H.DEPTH_RANGE_MM):  # fmt: skip
     return FrameRequest(
         seed=int(seed), stream=stream, index=index, subject=str(subject), scale=float(scale),
         camera=CAMERAS[camera_name], sensor=SENSORS[camera_name] if noise else None,
-        background=bool(background), views_deg=tuple(views),
+        background=bool(background), views_deg=tuple(views), depth_range_mm=depth_range_mm,
     )  # fmt: skip
 
 
@@ -567,9 +596,105 @@ def plan_fhad(
     return Plan("fhad", jobs, finish, (fhad.VIDEO_DIR, annotation_dir), summary)
 
 
+# --- ICVL ---------------------------------------------------------------------------------------
+#: Synthetic ICVL training folders, named like the release's originals (capture stamps, more than
+#: six characters; these stamps are made up).
+ICVL_TRAIN_FOLDERS = ("201403121135", "201403121140", "201403121146", "201403121152")
+#: The synthetic rotated copies' folder and angle (the release names such folders by angle).
+ICVL_ROTATED_FOLDER = "45"
+ICVL_ROTATION_DEG = 45.0
+#: Depths of the synthetic ICVL hands (V2V-PoseNet's ICVL joints lie at 158-571 mm, 345 mean).
+ICVL_HAND_DEPTH_MM = (200.0, 520.0)
+#: How a line of the real ICVL test files ends: a space, then CR CR LF.
+ICVL_LINE_END = " \r\r\n"
+
+
+def format_icvl_line(name: str, uvd: np.ndarray) -> str:
+    """``name`` then 16 x (u, v, d), 3 decimals, as the real ICVL annotation files write them."""
+    return name + "".join(f" {v:.3f}" for v in np.asarray(uvd).reshape(-1)) + ICVL_LINE_END
+
+
+def plan_icvl(
+    *,
+    frames: int,
+    seed: int = 0,
+    test_frames: int | None = None,
+    train_subjects: int = 4,
+    rotated_copies: int = 2,
+    subject_scales: Sequence[float] | None = None,
+    noise: bool = True,
+    background: bool = True,
+) -> Plan:
+    """The ICVL layout: ``Training/`` (labels.txt, Depth/) and ``Testing/`` (two sequences).
+
+    Training frames show subjects "1".."train_subjects" in blocks, spread over
+    :data:`ICVL_TRAIN_FOLDERS`; the first ``rotated_copies`` of them are copied, turned by
+    :data:`ICVL_ROTATION_DEG` in the image plane, into the folder :data:`ICVL_ROTATED_FOLDER`
+    (listed after the originals). Test frames go to ``test_seq_1`` and ``test_seq_2`` in the
+    real sequences' proportion (702 : 894), the first showing subject "1", the second a new
+    subject. Lines are ``name u v d ...`` with 3 decimals, ending in a space and CR CR LF, as
+    the real test files.
+    """
+    frames = _count("frames", frames)
+    test_frames = max(2, frames // 4) if test_frames is None else _count("test_frames", test_frames)
+    n_subj = _count("train_subjects", train_subjects)
+    n_rot = min(_count("rotated_copies", rotated_copies, minimum=0), frames)
+    ids = [str(k + 1) for k in range(n_subj + 1)]  # the last one: test_seq_2's subject
+    scales = _subject_scales(ids, subject_scales)
+    depth = ICVL_HAND_DEPTH_MM
+    jobs: list[FrameJob] = []
+    train_subjects_of = assign_subjects(frames, ids[:n_subj])
+    folders = assign_subjects(frames, ICVL_TRAIN_FOLDERS)
+    counts: dict[str, int] = {}
+    train_names = []
+    for i, (subj, folder) in enumerate(zip(train_subjects_of, folders, strict=True)):
+        counts[folder] = counts.get(folder, 0) + 1
+        name = f"{folder}/image_{counts[folder] - 1:04d}.png"
+        req = _request(seed, _STREAMS["icvl/train"], i, subj, scales[subj], "icvl", noise,
+                       background, depth_range_mm=depth)  # fmt: skip
+        jobs.append(FrameJob(req, (f"Training/Depth/{name}",)))
+        train_names.append(name)
+    for k in range(n_rot):
+        name = f"{ICVL_ROTATED_FOLDER}/image_{k:04d}.png"
+        jobs.append(FrameJob(jobs[k].request, (f"Training/Depth/{name}",),
+                             rotate_deg=ICVL_ROTATION_DEG))  # fmt: skip
+        train_names.append(name)
+    n1 = max(1, round(test_frames * 702 / 1596)) if test_frames > 1 else 1
+    sequences = (("test_seq_1", n1, ids[0]), ("test_seq_2", test_frames - n1, ids[-1]))
+    test_names = {}
+    index = 0
+    for seq, n, subj in sequences:
+        test_names[seq] = [f"{seq}/image_{k:04d}.png" for k in range(n)]
+        for name in test_names[seq]:
+            req = _request(seed, _STREAMS["icvl/test"], index, subj, scales[subj], "icvl",
+                           noise, background, depth_range_mm=depth)  # fmt: skip
+            jobs.append(FrameJob(req, (f"Testing/Depth/{name}",)))
+            index += 1
+    cam = CAMERAS["icvl"]
+
+    def finish(root: Path, results: list[JobResult]) -> None:
+        uvd = [xyz_to_uvd(convert_joints(r.joints_mm[0], "bighand21", "icvl16"), cam)
+               for r in results]  # fmt: skip
+        k = len(train_names)
+        lines = [format_icvl_line(n, u) for n, u in zip(train_names, uvd[:k], strict=True)]
+        atomic_write_text(root / "Training" / icvl.ANNOTATION_FILES["train"][0], "".join(lines))
+        for (seq, n, _), name in zip(sequences, icvl.ANNOTATION_FILES["test"], strict=True):
+            text = "".join(format_icvl_line(nm, u)
+                           for nm, u in zip(test_names[seq], uvd[k : k + n], strict=True))
+            atomic_write_text(root / "Testing" / name, text)
+            k += n
+
+    summary = {"train_frames": frames, "rotated_copies": n_rot, "test_frames": test_frames,
+               "subjects": {"train": ids[:n_subj], "test_seq_1": [ids[0]],
+                            "test_seq_2": [ids[-1]]},
+               "subject_scales": scales}  # fmt: skip
+    return Plan("icvl", jobs, finish, ("Training", "Testing"), summary)
+
+
 #: Layout planners by dataset name.
 PLANNERS: dict[str, Callable[..., Plan]] = {
     "nyu": plan_nyu, "hands2017": plan_hands2017, "bighand": plan_bighand, "fhad": plan_fhad,
+    "icvl": plan_icvl,
 }  # fmt: skip
 
 
@@ -722,10 +847,12 @@ write_nyu = _writer("nyu")
 write_hands2017 = _writer("hands2017")
 write_bighand = _writer("bighand")
 write_fhad = _writer("fhad")
+write_icvl = _writer("icvl")
 
 #: The raw-layout writers by dataset name: ``WRITERS[name](out_dir, frames=..., seed=...)``.
 WRITERS: dict[str, Callable[..., Path]] = {
     "nyu": write_nyu, "hands2017": write_hands2017, "bighand": write_bighand, "fhad": write_fhad,
+    "icvl": write_icvl,
 }  # fmt: skip
 
 

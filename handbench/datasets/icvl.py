@@ -1,0 +1,254 @@
+"""ICVL hand posture dataset (Tang et al., CVPR 2014): reader, facts and ``prepare_icvl``.
+
+Raw tree (``$HANDBENCH_DATA/icvl`` by default)::
+
+    Training/labels.txt                         <folder>/image_XXXX.png then 16 x (u, v, d)
+    Training/Depth/<folder>/image_0000.png ...  320x240 16-bit depth in mm
+    Testing/test_seq_1.txt, test_seq_2.txt      test_seq_N/image_XXXX.png then 16 x (u, v, d)
+    Testing/Depth/test_seq_1/image_0000.png ...
+
+Sources: V2V-PoseNet's ICVL code (mks0601/V2V-PoseNet_RELEASE ``data/ICVL/PNG2BIN.m``,
+``src/data/ICVL/data.lua``: the tree, 331,006 training lines, the joint order, y down, 320x240)
+and DeepPrior++'s importer (moberweger/deep-prior-pp ``src/data/importers.py``: the line format,
+the rotated copies, the invalid depth 32001); the two real test files
+(``../shared/real-samples/icvl/``, 702 + 894 lines, each ending in ``\\r\\r\\n``).
+
+A line is the image path relative to the split's ``Depth/`` folder, then 16 joints x (u px,
+v px, d mm) (space-separated; a trailing space). Joints: Palm, then thumb, index, middle, ring,
+little, each root, mid, tip (:data:`~handbench.core.joints.ICVL16`, the order of the community
+result files). The reader converts them once into canonical camera mm with :data:`CAMERA`
+(``x = (u - cx) d / fx``, ``y = (v - cy) d / fy``: y down, as V2V-PoseNet's ``pixel2world``).
+
+Intrinsics: handbench uses the community evaluation's fx 240.99, fy 240.96, cx 160, cy 120
+(xinghaochen/awesome-hand-pose-estimation), for reading and for scoring alike, so that ICVL
+numbers stay comparable with the published result files; DeepPrior++ and V2V-PoseNet use
+fx = fy = 241.42 (0.2 % larger: 0.1 mm at 50 mm off the axis).
+
+The training list holds in-plane rotated copies of the frames (DeepPrior++: folders whose name
+has at most 6 characters, the originals' names are longer capture stamps); ``rotated=False``
+keeps only the originals (about 22k frames), as several methods train.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+from collections.abc import Iterator
+from pathlib import Path
+
+import numpy as np
+
+from handbench.core.camera import CAMERAS, uvd_to_xyz
+from handbench.core.joints import ICVL16
+from handbench.datasets._text import (
+    check_on_error,
+    missing_tree_error,
+    read_annotation,
+    read_png,
+    skipped,
+)
+from handbench.datasets.base import CorpusSpec, FrameRecord
+from handbench.errors import HandbenchError
+
+NAME = "icvl"
+HOMEPAGE = "https://labicvl.github.io/hand.html"
+SPLITS = ("train", "test")
+CAMERA = CAMERAS["icvl"]
+
+#: Folder of each split below the root.
+SPLIT_DIRS = {"train": "Training", "test": "Testing"}
+#: The depth images' folder in each split folder; annotation names are relative to it.
+DEPTH_DIR = "Depth"
+#: The annotation files of each split, in reading order.
+ANNOTATION_FILES = {"train": ("labels.txt",), "test": ("test_seq_1.txt", "test_seq_2.txt")}
+#: Frames of the real test files (702 + 894 = 1,596).
+TEST_FRAMES = {"test_seq_1.txt": 702, "test_seq_2.txt": 894}
+#: A depth value DeepPrior++ treats as "no data" (``getDepthMapNV``); read as 0, like a hole.
+INVALID_DEPTH = 32001
+#: A training folder whose name has at most this many characters holds rotated copies.
+ROTATED_NAME_MAX = 6
+
+NUM_VALUES = 3 * ICVL16.num_joints
+#: Crop cube edge (mm): V2V-PoseNet's 200 mm (DeepPrior++ 250); ICVL's hands are small and near.
+CUBE_MM = 200.0
+#: Depths kept when cropping (mm): V2V-PoseNet's ICVL range.
+DEPTH_RANGE_MM = (100.0, 600.0)
+
+LINE_HINT = "expected <folder>/image_XXXX.png then 48 numbers u v d ... (px, px, mm)"
+
+CITATION = """@inproceedings{tang2014latent,
+  author    = {Tang, Danhang and Chang, Hyung Jin and Tejani, Alykhan and Kim, Tae-Kyun},
+  title     = {Latent Regression Forest: Structured Estimation of {3D} Articulated Hand
+               Posture},
+  booktitle = {IEEE Conference on Computer Vision and Pattern Recognition (CVPR)},
+  pages     = {3786--3793},
+  year      = {2014},
+}"""
+
+DOWNLOAD = f"""The ICVL hand posture dataset is available for research from Imperial College London
+({HOMEPAGE}). Unpack Training/ and Testing/ into $HANDBENCH_DATA/icvl (or pass --root)."""
+
+EXPECTED_TREE = """Training/labels.txt            <folder>/image_XXXX.png then 16 x (u, v, d)
+Training/Depth/<folder>/image_0000.png ...
+Testing/test_seq_1.txt, Testing/test_seq_2.txt
+Testing/Depth/test_seq_1/image_0000.png ..."""
+
+_IMAGE_RE = re.compile(r"^image_\d+\.png$")
+
+
+def load_depth(path: Path, rows: int | None = None) -> np.ndarray:
+    """Decode an ICVL depth PNG: (240, 320) uint16 mm, 0 = no data (16-bit, 1 channel).
+
+    :data:`INVALID_DEPTH` is read as 0. ``rows``: decode only the first rows
+    (:func:`~handbench.datasets.read_png`).
+    """
+    depth = read_png(path, height=CAMERA.height, width=CAMERA.width, channels=1,
+                     dtype=np.uint16, rows=rows)  # fmt: skip
+    depth[depth >= INVALID_DEPTH] = 0
+    return depth
+
+
+def is_rotated_copy(rel: str) -> bool:
+    """True for a training image in a rotated-copy folder (``<folder>/image_XXXX.png``)."""
+    folder = rel.replace("\\", "/").split("/", 1)[0]
+    return len(folder) <= ROTATED_NAME_MAX
+
+
+def uvd_to_joints_mm(uvd: np.ndarray) -> np.ndarray:
+    """ICVL's (..., 16, 3) (u px, v px, d mm) as canonical camera mm (y down)."""
+    return uvd_to_xyz(uvd, CAMERA)
+
+
+def _check_tree(root: Path, split: str) -> list[Path]:
+    base = root / SPLIT_DIRS[split]
+    files = [base / f for f in ANNOTATION_FILES[split]]
+    missing = [f"{SPLIT_DIRS[split]}/{f.name}" for f in files if not f.is_file()]
+    if not (base / DEPTH_DIR).is_dir():
+        missing.append(f"{SPLIT_DIRS[split]}/{DEPTH_DIR}/")
+    if missing:
+        raise missing_tree_error("ICVL", root, missing, HOMEPAGE, NAME)
+    return files
+
+
+def _images(folder: Path) -> set[str]:
+    if not folder.is_dir():
+        return set()
+    with os.scandir(folder) as it:
+        return {e.name for e in it if _IMAGE_RE.match(e.name)}
+
+
+def read(
+    root: Path, split: str, *, rotated: bool = True, on_error: str = "raise", **options
+) -> Iterator[FrameRecord]:
+    """The frames of an ICVL split in the annotation files' order.
+
+    Args:
+        root: the raw tree (``Training/``, ``Testing/``).
+        split: ``train`` or ``test`` (``test_seq_1`` then ``test_seq_2``).
+        rotated: with ``train``, keep the rotated copies (``False``: the originals only).
+        on_error: ``"raise"`` or ``"skip"`` (malformed lines and missing images become skipped
+            records naming ``file:line``).
+
+    Yields:
+        :class:`FrameRecord`, ``frame_id`` ``Testing/Depth/test_seq_1/image_0000.png``, subject
+        ``""`` (the release names none per frame), ``joints_mm`` (16, 3) canonical camera mm.
+    """
+    if options:
+        raise HandbenchError(f"unknown ICVL reader option(s): {', '.join(sorted(options))}")
+    check_on_error(on_error)
+    if split not in SPLITS:
+        raise HandbenchError(f"unknown ICVL split {split!r}: choose one of {', '.join(SPLITS)}")
+    root = Path(root)
+    depth_rel = f"{SPLIT_DIRS[split]}/{DEPTH_DIR}"
+    seen: dict[str, str] = {}
+    for ann_path in _check_tree(root, split):
+        table = read_annotation(ann_path, num_values=NUM_VALUES, on_error=on_error,
+                                hint=LINE_HINT)  # fmt: skip
+        joints = uvd_to_joints_mm(table.values.reshape(-1, ICVL16.num_joints, 3))
+        folders: dict[str, set[str]] = {}
+        for lineno, name, i, msg in table.entries():
+            where = f"{ann_path}:{lineno}"
+            if name is None:
+                yield skipped(where, ann_path, f"{where}: {msg}")
+                continue
+            rel = name.replace("\\", "/")
+            if split == "train" and not rotated and is_rotated_copy(rel):
+                continue
+            fid = f"{depth_rel}/{rel}"
+            if fid in seen:  # the same image in both test files
+                raise HandbenchError(f"{fid} is annotated at {seen[fid]} and at {where}")
+            seen[fid] = where
+            path = root / fid
+            folder, _, base = rel.rpartition("/")
+            if folder not in folders:
+                folders[folder] = _images(root / depth_rel / folder)
+            reason = f"{where}: {msg}" if msg else None
+            if reason is None and base not in folders[folder]:
+                reason = f"{path}: depth image missing (listed in {where})"
+                if on_error == "raise":
+                    raise HandbenchError(f"{reason}; re-extract the dataset or use --on-error skip")
+            if reason is not None:
+                yield skipped(fid, path, reason)
+                continue
+            yield FrameRecord(
+                frame_id=fid, subject="", depth_path=path, joints_mm=joints[i], source=where
+            )
+
+
+def prepare_icvl(
+    root=None,
+    out=None,
+    *,
+    split: str = "all",
+    points: int = 2048,
+    workers: int = 1,
+    centers=None,
+    view_norm: bool = True,
+    overwrite: bool = False,
+    on_error: str = "raise",
+    shard=None,
+    finalize: bool = False,
+    sampling: str = "random",
+    seed: int = 0,
+    cube_mm: float | None = None,
+    center_source: str | None = None,
+    progress: bool = True,
+    rotated: bool = True,
+) -> dict[str, Path]:
+    """Prepare the ICVL raw tree into prepared stores (one per split).
+
+    Args:
+        rotated: keep the training list's in-plane rotated copies (default, as released and as
+            V2V-PoseNet trains); ``False`` keeps the originals only.
+        (the other arguments: see :func:`handbench.datasets.prepare_corpus`.)
+
+    Returns:
+        split -> path of its prepared store.
+    """
+    from handbench.datasets import prepare_corpus
+
+    return prepare_corpus(
+        SPEC, root, out, split=split, points=points, workers=workers, centers=centers,
+        view_norm=view_norm, overwrite=overwrite, on_error=on_error, shard=shard,
+        finalize=finalize, sampling=sampling, seed=seed, cube_mm=cube_mm,
+        center_source=center_source, progress=progress, read_options={"rotated": bool(rotated)},
+    )  # fmt: skip
+
+
+SPEC = CorpusSpec(
+    name=NAME,
+    title="ICVL hand posture dataset",
+    camera=CAMERA,
+    layout=ICVL16,
+    eval_layout=ICVL16,
+    splits=SPLITS,
+    cube_mm=CUBE_MM,
+    depth_range_mm=DEPTH_RANGE_MM,
+    citation=CITATION,
+    homepage=HOMEPAGE,
+    download=DOWNLOAD,
+    expected_tree=EXPECTED_TREE,
+    read=read,
+    load_depth=load_depth,
+    prepare=prepare_icvl,
+)
