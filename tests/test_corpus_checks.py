@@ -18,6 +18,7 @@ TREES = {
     "bighand": dict(frames=12, subjects=3, view_ranges=2),
     "fhad": dict(frames=10, subjects=4, actions=1, sequences=2),
     "icvl": dict(frames=8, test_frames=4),
+    "msra": dict(frames=54, gestures=1),  # the nine subjects: the nine folds
 }
 READ_OPTIONS = {"bighand": {"test_subjects": ("3",)}}
 CHECK_NAMES = [name for name, _ in corpus_checks("nyu", "/nonexistent")]

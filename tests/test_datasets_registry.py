@@ -11,7 +11,14 @@ import numpy as np
 import pytest
 
 import handbench.datasets as registry
-from handbench.datasets import CorpusSpec, corpora, corpus_names, get_corpus, parse_shard
+from handbench.datasets import (
+    CorpusSpec,
+    corpora,
+    corpus_names,
+    get_corpus,
+    parse_shard,
+    prepare_splits,
+)
 from handbench.datasets._text import read_annotation, split_name
 from handbench.errors import HandbenchError, InputFormatError
 
@@ -32,7 +39,7 @@ def test_every_builtin_spec_is_complete():
         assert spec.download and spec.expected_tree
         assert spec.depth_range_mm[0] < spec.depth_range_mm[1] and spec.cube_mm > 0
         assert spec.prepare.__name__ == f"prepare_{name}"
-        assert set(spec.splits) >= {"train", "test"}
+        assert set(prepare_splits(spec)) >= {"train", "test"} or name == "msra"
 
 
 def test_unknown_name_lists_the_known_ones():

@@ -277,7 +277,7 @@ def test_option_errors(work, capsys):
 
 def test_help_shows_the_corpus_layout():
     text = CliRunner().invoke(cli, ["prepare", "--help"]).output
-    assert "nyu, bighand, fhad, hands2017, icvl" in text
+    assert "nyu, bighand, fhad, hands2017, icvl, msra" in text
     assert "--on-error" in text and "--shard" in text
     text = CliRunner().invoke(cli, ["prepare", "nyu", "--help"]).output
     assert "expected raw tree" in text and "test/joint_data.mat" in text

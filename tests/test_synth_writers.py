@@ -272,7 +272,7 @@ def test_bad_arguments_are_one_line_errors(tmp_path):
     with pytest.raises(HandbenchError, match="seen_subjects"):
         write_raw("hands2017", tmp_path / "x", frames=1, train_subjects=1, seen_subjects=2)
     assert not (tmp_path / "x").exists()
-    assert set(WRITERS) == {"nyu", "hands2017", "bighand", "fhad", "icvl"}
+    assert set(WRITERS) == {"nyu", "hands2017", "bighand", "fhad", "icvl", "msra"}
 
 
 H17_FIRST = "frame/images/image_D00000001.png"

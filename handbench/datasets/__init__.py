@@ -1,6 +1,6 @@
 """The corpora handbench reads, and the generic ``prepare`` driver behind ``prepare_<corpus>``.
 
-Built-in corpora: ``nyu``, ``bighand``, ``fhad``, ``hands2017``, ``icvl`` (one module each,
+Built-in corpora: ``nyu``, ``bighand``, ``fhad``, ``hands2017``, ``icvl``, ``msra`` (one each,
 holding its facts as a :class:`CorpusSpec`, its reader and its ``prepare_<corpus>``). Plug-ins
 add more through the entry-point group ``handbench.datasets``
 (:data:`~handbench.datasets.base.ENTRY_POINT_GROUP`); each entry point names a
@@ -52,6 +52,7 @@ BUILTIN_CORPORA: dict[str, str] = {
     "fhad": "handbench.datasets.fhad:SPEC",
     "hands2017": "handbench.datasets.hands2017:SPEC",
     "icvl": "handbench.datasets.icvl:SPEC",
+    "msra": "handbench.datasets.msra:SPEC",
 }
 
 _loaded: dict[str, CorpusSpec] = {}

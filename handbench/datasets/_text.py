@@ -88,6 +88,7 @@ class AnnotationTable:
         lines: (N,) int, the 1-based line number of each good line.
         bad: ``(line, name or None, message)`` for each malformed line (only with
             ``on_error="skip"``; with ``"raise"`` the first one raises).
+        header: the first ``header_lines`` non-blank lines, unparsed.
     """
 
     path: Path
@@ -95,6 +96,7 @@ class AnnotationTable:
     values: np.ndarray
     lines: np.ndarray
     bad: list = field(default_factory=list)
+    header: list = field(default_factory=list)
 
     def __len__(self) -> int:
         return len(self.lines)
@@ -177,6 +179,7 @@ def read_annotation(
     num_values: int,
     name_column: bool = True,
     index_names: str | None = None,
+    header_lines: int = 0,
     on_error: str = "raise",
     hint: str = "",
 ) -> AnnotationTable:
@@ -193,6 +196,8 @@ def read_annotation(
         index_names: a pattern such as ``"image_D{index:08d}.png"``: a first field of digits
             alone (BigHand2.2M's released files give the bare frame index, ``00000001``) names
             the image ``index_names.format(index=int(field))``.
+        header_lines: non-blank lines at the top that are not frames (MSRA's frame count);
+            kept unparsed in :attr:`AnnotationTable.header`.
         on_error: ``"raise"``: the first malformed line raises :class:`InputFormatError`
             naming ``file:line``; ``"skip"``: malformed lines are listed in ``bad``.
         hint: appended to error messages (what the line should look like).
@@ -204,6 +209,8 @@ def read_annotation(
     check_on_error(on_error)
     raw = _read_lines(path)
     numbered = [(k + 1, ln) for k, ln in enumerate(raw) if ln.strip()]
+    header = [ln for _, ln in numbered[:header_lines]]
+    numbered = numbered[header_lines:]
     names: list = []
     rests: list[str] = []
     linenos: list[int] = []
@@ -250,8 +257,9 @@ def read_annotation(
         linenos = [linenos[i] for i in keep]
         values = np.array(rows, dtype=np.float64).reshape(len(rows), num_values)
     return AnnotationTable(
-        path=path, names=names, values=values, lines=np.asarray(linenos, dtype=np.int64), bad=bad
-    )
+        path=path, names=names, values=values, lines=np.asarray(linenos, dtype=np.int64), bad=bad,
+        header=header,
+    )  # fmt: skip
 
 
 def _bulk_numbers(rests: list[str], num_values: int) -> np.ndarray | None:

@@ -61,7 +61,7 @@ import numpy as np
 from handbench.core.atomic import atomic_write_bytes, atomic_write_text
 from handbench.core.camera import CAMERAS, canonical_to_native, uvd_to_xyz, xyz_to_uvd
 from handbench.core.joints import NYU36, convert_joints
-from handbench.datasets import bighand, fhad, icvl
+from handbench.datasets import bighand, fhad, icvl, msra
 from handbench.errors import HandbenchError
 from handbench.synth import hand as H
 from handbench.synth.render import SENSORS, FrameRequest, assign_subjects, render_frame
@@ -135,7 +135,8 @@ class FrameJob:
     Attributes:
         request: what to render (one view per path).
         paths: the depth image of each view, relative to the dataset root (POSIX).
-        encoding: ``"nyu"`` (3 x 8-bit, depth = (G << 8) | B) or ``"png16"`` (16-bit mm).
+        encoding: ``"nyu"`` (3 x 8-bit, depth = (G << 8) | B), ``"png16"`` (16-bit mm) or
+            ``"msra"`` (MSRA's ``.bin``: the hand's box, float32 mm).
         bbox: also compute the HANDS2017 detector-like box of the hand.
         rotate_deg: turn the rendered image (and its joints) in its plane by this angle about
             the principal point, as ICVL's rotated training copies are.
@@ -193,6 +194,21 @@ def encode_png16(depth_mm: np.ndarray) -> bytes:
     return buf.tobytes()
 
 
+def encode_msra_bin(depth_mm: np.ndarray, labels: np.ndarray) -> bytes:
+    """MSRA's ``.bin``: 6 uint32 ``width height left top right bottom``, then the float32 depths
+    of the box ``[left, right) x [top, bottom)`` row by row, the hand's pixels only (labels
+    0-5; the rest of the box 0), the box the tight one around them."""
+    hand = (labels >= 0) & (labels <= 5) & (depth_mm > 0)
+    vs, us = np.nonzero(hand)
+    if len(us) == 0:  # no hand in view: a one-pixel box of no data
+        vs, us = np.array([0]), np.array([0])
+    left, right, top, bottom = int(us.min()), int(us.max()) + 1, int(vs.min()), int(vs.max()) + 1
+    box = np.where(hand, depth_mm, 0)[top:bottom, left:right].astype("<f4")
+    h, w = depth_mm.shape
+    header = np.array([w, h, left, top, right, bottom], dtype=msra.BIN_HEADER)
+    return header.tobytes() + box.tobytes()
+
+
 def hand_bbox(labels: np.ndarray, rng: np.random.Generator) -> tuple[int, int, int, int]:
     """A detector-like box (x, y, w, h) in pixels around the hand's pixels (labels 0-5).
 
@@ -240,8 +256,12 @@ def render_job(job: FrameJob) -> tuple[list, JobResult]:
         turned = [rotate_in_plane(v.depth_mm, v.joints_mm, cam, job.rotate_deg) for v in views]
         views = [dataclasses.replace(v, depth_mm=d, joints_mm=j)
                  for v, (d, j) in zip(views, turned, strict=True)]  # fmt: skip
-    encode = encode_nyu_png if job.encoding == "nyu" else encode_png16
-    blobs = [encode(v.depth_mm) for v in views]
+    encoders = {
+        "nyu": lambda v: encode_nyu_png(v.depth_mm),
+        "png16": lambda v: encode_png16(v.depth_mm),
+        "msra": lambda v: encode_msra_bin(v.depth_mm, v.labels),
+    }
+    blobs = [encoders[job.encoding](v) for v in views]
     result = JobResult(joints_mm=[v.joints_mm for v in views])
     if job.bbox:
         req = job.request
@@ -691,10 +711,78 @@ def plan_icvl(
     return Plan("icvl", jobs, finish, ("Training", "Testing"), summary)
 
 
+# --- MSRA ---------------------------------------------------------------------------------------
+#: Depths of the synthetic MSRA hands (V2V-PoseNet's MSRA joints lie at 122-599 mm, 329 mean).
+MSRA_HAND_DEPTH_MM = (200.0, 520.0)
+
+
+def plan_msra(
+    *,
+    frames: int,
+    seed: int = 0,
+    subjects: int = len(msra.SUBJECTS),
+    gestures: int | Sequence[str] = 2,
+    subject_scales: Sequence[float] | None = None,
+    noise: bool = True,
+    background: bool = True,
+) -> Plan:
+    """The MSRA layout: ``P<k>/<gesture>/joint.txt`` and ``000000_depth.bin`` ....
+
+    Subjects ``P0`` .. (at most the release's nine), ``gestures`` of
+    :data:`handbench.datasets.msra.GESTURES` (a count takes the first ones); frames are spread
+    over the (subject, gesture) folders as evenly as possible, in the order (gesture, subject),
+    so a few frames already cover every subject. ``joint.txt`` holds the frame count, then a
+    line of 63 numbers per frame in MSRA's convention (y up, z negative: the loaders negate z);
+    the ``.bin`` holds the hand's pixels in their tight box (:func:`encode_msra_bin`).
+    """
+    frames = _count("frames", frames)
+    n_subj = _count("subjects", subjects)
+    if n_subj > len(msra.SUBJECTS):
+        raise HandbenchError(f"subjects must be <= {len(msra.SUBJECTS)}, not {n_subj}")
+    if isinstance(gestures, (int, np.integer)) and not isinstance(gestures, bool):
+        n_g = _count("gestures", gestures)
+        if n_g > len(msra.GESTURES):
+            raise HandbenchError(f"gestures must be <= {len(msra.GESTURES)}, not {n_g}")
+        names = list(msra.GESTURES[:n_g])
+    else:
+        names = [str(g) for g in gestures]
+        if not names or any(g not in msra.GESTURES for g in names):
+            known = ", ".join(msra.GESTURES)
+            raise HandbenchError(f"gestures must be MSRA gesture names ({known}), not {gestures!r}")
+    ids = list(msra.SUBJECTS[:n_subj])
+    scales = _subject_scales(ids, subject_scales)
+    order = [(s, g) for g in names for s in ids]
+    counts = [frames // len(order) + (1 if k < frames % len(order) else 0)
+              for k in range(len(order))]  # fmt: skip
+    folders = [(key, c) for key, c in zip(order, counts, strict=True) if c > 0]
+    jobs = []
+    for (s, g), c in folders:
+        for t in range(c):
+            rel = f"{s}/{g}/{msra.DEPTH_PATTERN.format(index=t)}"
+            req = _request(seed, _STREAMS["msra"], len(jobs), s, scales[s], "msra", noise,
+                           background, depth_range_mm=MSRA_HAND_DEPTH_MM)  # fmt: skip
+            jobs.append(FrameJob(req, (rel,), encoding="msra"))
+
+    def finish(root: Path, results: list[JobResult]) -> None:
+        k = 0
+        for (s, g), c in folders:
+            rows = [convert_joints(r.joints_mm[0], "bighand21", "msra21")
+                    for r in results[k : k + c]]  # fmt: skip
+            k += c
+            lines = "".join(" ".join(f"{v:.{DECIMALS}f}" for v in
+                                     msra.native_to_canonical(j).reshape(-1)) + "\n"
+                            for j in rows)  # fmt: skip
+            atomic_write_text(root / s / g / msra.ANNOTATION_FILE, f"{c}\n{lines}")
+
+    summary = {"frames": frames, "subjects": ids, "gestures": names, "subject_scales": scales,
+               "folder_frames": {f"{s}/{g}": c for (s, g), c in folders}}  # fmt: skip
+    return Plan("msra", jobs, finish, tuple(ids), summary)
+
+
 #: Layout planners by dataset name.
 PLANNERS: dict[str, Callable[..., Plan]] = {
     "nyu": plan_nyu, "hands2017": plan_hands2017, "bighand": plan_bighand, "fhad": plan_fhad,
-    "icvl": plan_icvl,
+    "icvl": plan_icvl, "msra": plan_msra,
 }  # fmt: skip
 
 
@@ -848,11 +936,12 @@ write_hands2017 = _writer("hands2017")
 write_bighand = _writer("bighand")
 write_fhad = _writer("fhad")
 write_icvl = _writer("icvl")
+write_msra = _writer("msra")
 
 #: The raw-layout writers by dataset name: ``WRITERS[name](out_dir, frames=..., seed=...)``.
 WRITERS: dict[str, Callable[..., Path]] = {
     "nyu": write_nyu, "hands2017": write_hands2017, "bighand": write_bighand, "fhad": write_fhad,
-    "icvl": write_icvl,
+    "icvl": write_icvl, "msra": write_msra,
 }  # fmt: skip
 
 

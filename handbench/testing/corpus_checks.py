@@ -43,10 +43,11 @@ from handbench.datasets.base import CorpusSpec, FrameRecord
 from handbench.errors import HandbenchError
 
 #: The median joint-to-surface distance a split may show, as a fraction of the cube edge
-#: (250 mm: 15 mm). Joints lie inside the fingers, a few mm below the visible surface: on the
-#: synthetic trees the median is 6.7-7.6 mm; a flipped y sign gives 45-540 mm, joints in metres
-#: 460-500 mm, another dataset's intrinsics (ICVL's on a 640x480 corpus) 590-660 mm.
-SURFACE_TOLERANCE = 0.06
+#: (250 mm: 20 mm; 200 mm: 16 mm). Joints lie inside the fingers, a few mm below the visible
+#: surface: on the synthetic trees the median is 6.7-7.6 mm (MSRA's hand-only boxes, few frames
+#: per subject: up to 14 mm); a flipped y sign gives 45-540 mm, joints in metres 460-500 mm,
+#: another dataset's intrinsics (ICVL's on a 640x480 corpus) 590-660 mm.
+SURFACE_TOLERANCE = 0.08
 #: Annotated frames per split whose joints are compared with their depth image.
 SURFACE_FRAMES = 16
 #: Points sampled per frame by the prepare checks (few: they check accounting, not sampling).
