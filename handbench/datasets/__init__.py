@@ -8,7 +8,7 @@ add more through the entry-point group ``handbench.datasets``
 plug-in's ``pyproject.toml``::
 
     [project.entry-points."handbench.datasets"]
-    icvl = "handbench_icvl:SPEC"
+    stb = "handbench_stb:SPEC"
 
 Nothing is imported until asked for: :func:`corpus_names` reads names only, :func:`get_corpus`
 imports one corpus.

@@ -4,7 +4,7 @@ A corpus, built-in or plug-in, proves that its reader agrees with its data by pa
 
     from handbench.testing import check_corpus
     check_corpus("bighand")                       # the tree at $HANDBENCH_DATA/bighand
-    check_corpus(MY_SPEC, root="/data/icvl")      # a plug-in's CorpusSpec
+    check_corpus(MY_SPEC, root="/data/stb")       # a plug-in's CorpusSpec
 
 or, one pytest case per check::
 
