@@ -348,11 +348,18 @@ def test_every_recipe_names_a_valid_configuration(recipe):
     )
     est._validate()
     assert train["joints"] in ("eval", "all")
+    assert doc["prepare"]["commands"]
+    if doc["data"]["dataset"] in ("icvl", "msra"):  # not in the paper: the recipe says so
+        assert doc["recipe"]["reproduces"] == [] and "paper reports NYU and HANDS2017" in (
+            doc["recipe"]["not_in_paper"]
+        )
+        assert doc["prepare"]["cube_mm"] == 200 and doc["prepare"]["view_norm"]
+        return
     assert doc["data"]["dataset"] in ("nyu", "hands2017")
     expected = doc["recipe"]["expected_mean_error_mm"]
     assert set(expected) == {"256", "512", "1024", "2048"}
     assert all(5 < v < 15 for v in expected.values())
-    assert doc["recipe"]["reproduces"] and doc["prepare"]["commands"]
+    assert doc["recipe"]["reproduces"]
     # The view-normalisation ablation is the one recipe prepared without it.
     assert doc["prepare"]["view_norm"] == ("no_view_norm" not in recipe.stem)
 
