@@ -572,3 +572,108 @@ def training_view(data, *, joints: str = "all"):
     if layout == getattr(data, "layout", None):
         return view
     return JointSubset(view, layout)
+
+
+class ConcatPointSet:
+    """Several PointSets of one dataset and joint layout as one (a fold's training stores).
+
+    The frames of ``parts`` in order: ``points``, ``joints`` (and ``joints_mm`` when every part
+    has them) read lazily across the parts; ``frame_ids``, ``subjects``, ``valid``,
+    ``rotation`` and ``center_mm`` are concatenated; ``to_camera`` maps each frame with its
+    own transform. Leave-one-subject-out training (MSRA) trains on the other subjects' stores
+    through this view, without copying them into one store.
+
+    Raises:
+        HandbenchError: no parts, or parts of different datasets, layouts or point counts.
+    """
+
+    def __init__(self, parts):
+        self.parts = list(parts)
+        if not self.parts:
+            raise HandbenchError("ConcatPointSet needs at least one PointSet")
+        for attr in ("dataset", "layout"):
+            values = {str(getattr(p, attr, "")) for p in self.parts}
+            if len(values) > 1:
+                raise HandbenchError(f"cannot train on one view of stores of {attr}s "
+                                     f"{', '.join(sorted(values))}")  # fmt: skip
+        first = self.parts[0]
+        self.dataset, self.layout = getattr(first, "dataset", ""), getattr(first, "layout", None)
+        points = {tuple(p.points.shape[1:]) for p in self.parts}
+        if len(points) > 1:
+            raise HandbenchError(f"the stores hold different point counts: {sorted(points)}")
+        self.norm_scale_mm = getattr(first, "norm_scale_mm", None)
+        self.offsets = np.cumsum([0] + [len(p) for p in self.parts])
+        self.points = _ConcatArray([p.points for p in self.parts], self.offsets)
+        self.joints = _ConcatArray([p.joints for p in self.parts], self.offsets)
+        if all(hasattr(p, "joints_mm") for p in self.parts):
+            self.joints_mm = _ConcatArray([p.joints_mm for p in self.parts], self.offsets)
+        for name in ("frame_ids", "subjects", "valid", "rotation", "center_mm"):
+            if all(hasattr(p, name) for p in self.parts):
+                setattr(self, name, np.concatenate([np.asarray(getattr(p, name))
+                                                    for p in self.parts]))  # fmt: skip
+
+    def __len__(self) -> int:
+        return int(self.offsets[-1])
+
+    def to_camera(self, i, xyz_norm) -> np.ndarray:
+        """Camera mm of normalised coordinates of frame(s) ``i`` (as a store's ``to_camera``)."""
+        idx = np.asarray(i)
+        flat = np.atleast_1d(idx)
+        xyz = np.asarray(xyz_norm, dtype=np.float64)
+        batch = xyz if idx.ndim else xyz[None]
+        out = np.empty(batch.shape, dtype=np.float64)
+        part = np.searchsorted(self.offsets, flat, side="right") - 1
+        for k in np.unique(part):
+            sel = np.flatnonzero(part == k)
+            out[sel] = self.parts[k].to_camera(flat[sel] - self.offsets[k], batch[sel])
+        return out if idx.ndim else out[0]
+
+
+class _ConcatArray:
+    """(sum F_k, ...) view of array-likes read by slices, ints or index arrays."""
+
+    def __init__(self, arrays, offsets: np.ndarray):
+        self._arrays, self._offsets = list(arrays), offsets
+        self.shape = (int(offsets[-1]), *tuple(arrays[0].shape)[1:])
+        self.dtype = getattr(arrays[0], "dtype", np.float32)
+        blocks = {_chunk_frames(a) for a in arrays}
+        # Blocks stay aligned with the parts' storage chunks only when every part starts on one.
+        aligned = len(blocks) == 1 and all(int(o) % next(iter(blocks)) == 0 for o in offsets[:-1])
+        self.chunks = (next(iter(blocks)),) if aligned and next(iter(blocks)) > 1 else None
+
+    def __len__(self) -> int:
+        return self.shape[0]
+
+    def _slice(self, start: int, stop: int) -> np.ndarray:
+        pieces = []
+        for k, arr in enumerate(self._arrays):
+            lo, hi = int(self._offsets[k]), int(self._offsets[k + 1])
+            a, b = max(start, lo), min(stop, hi)
+            if a < b:
+                pieces.append(np.asarray(arr[a - lo : b - lo]))
+        if not pieces:
+            return np.empty((0, *self.shape[1:]), dtype=self.dtype)
+        return np.concatenate(pieces)
+
+    def __getitem__(self, key):
+        if isinstance(key, tuple):
+            return self[key[0]][(slice(None), *key[1:])]
+        if isinstance(key, slice):
+            start, stop, step = key.indices(len(self))
+            return self._slice(start, stop)[::step] if step != 1 else self._slice(start, stop)
+        if isinstance(key, (int, np.integer)):
+            k = int(key) + len(self) if key < 0 else int(key)
+            return self._slice(k, k + 1)[0]
+        idx = np.asarray(key, dtype=np.int64)
+        out = np.empty((len(idx), *self.shape[1:]), dtype=self.dtype)
+        part = np.searchsorted(self._offsets, idx, side="right") - 1
+        for k in np.unique(part):
+            sel = np.flatnonzero(part == k)
+            out[sel] = np.asarray(self._arrays[k][np.sort(idx[sel] - self._offsets[k])])[
+                np.argsort(np.argsort(idx[sel]))
+            ]
+        return out
+
+    def __array__(self, dtype=None, copy=None):
+        out = self[:]
+        return out if dtype is None else out.astype(dtype)
