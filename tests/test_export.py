@@ -8,7 +8,7 @@ import torch
 
 from handbench.errors import HandbenchError
 from handbench.estimators import NotFittedError
-from handbench.estimators import respel as R
+from handbench.estimators import respel_nn as NN
 from handbench.estimators.baselines import MeanPose
 from handbench.estimators.respel import ResPEL
 from handbench.testing import make_fake_pointset
@@ -31,7 +31,7 @@ def _randomised(net):
                 uniform(m.running_var, 0.01, 0.2)
                 uniform(m.weight, -2.0, 2.0)
                 uniform(m.bias, -1.0, 1.0)
-            elif isinstance(m, R.PEL):
+            elif isinstance(m, NN.PEL):
                 uniform(m.own, -1.5, 1.5)
                 uniform(m.pooled, -1.0, 1.0)
     return net.eval()
@@ -86,7 +86,7 @@ def test_folded_network_equals_the_layer_by_layer_one(version, width, hidden, jo
 
 def test_fold_of_one_pel_by_hand():
     # One PEL whose input is a batch norm's output z = a y + d, a of both signs.
-    pel = R.PEL(2, 2)
+    pel = NN.PEL(2, 2)
     with torch.no_grad():
         pel.weight.copy_(torch.tensor([[1.0, 2.0], [-1.0, 0.5]]))
         pel.bias.copy_(torch.tensor([0.1, -0.3]))
@@ -95,7 +95,7 @@ def test_fold_of_one_pel_by_hand():
     a, d = torch.tensor([-2.0, 0.5]), torch.tensor([0.3, -0.1])
     y = torch.tensor([[[0.2, 0.9], [0.7, 0.1], [0.4, 0.4]]])  # (1, 3, 2)
     expected = pel(a * y + d)
-    folded = R._nn().fold_pel(pel, a, d)
+    folded = NN.fold_pel(pel, a, d)
     assert folded.wmin is not None  # a has a negative channel: the min of y is needed
     torch.testing.assert_close(folded(y), expected)
     # Channel 0 of z = -2 y + 0.3: its max over the points is -2 * min(y) + 0.3 = -0.1.

@@ -7,6 +7,7 @@ import torch
 from handbench.errors import HandbenchError
 from handbench.estimators import NotFittedError
 from handbench.estimators import respel as R
+from handbench.estimators import respel_nn as NN
 from handbench.estimators.respel import ResPEL, pel_parameter_count
 from handbench.preprocess.bins import BinCodec
 from handbench.testing import check_estimator, make_fake_pointset
@@ -33,7 +34,7 @@ def build(version="regression", width=16, joints=21, **kw):
 
 # --- the PEL layer --------------------------------------------------------------------------------
 def test_pel_matches_equation_2_by_hand():
-    pel = R.PEL(2, 3)
+    pel = NN.PEL(2, 3)
     with torch.no_grad():
         pel.weight.copy_(torch.tensor([[1.0, 0.0, -1.0], [0.5, 2.0, 0.0]]))
         pel.bias.copy_(torch.tensor([0.1, -0.2, 0.0]))
@@ -49,7 +50,7 @@ def test_pel_matches_equation_2_by_hand():
 
 @pytest.mark.parametrize("k_in, k_out", [(3, 600), (600, 600), (7, 5)])
 def test_pel_parameter_count_is_the_papers(k_in, k_out):
-    pel = R.PEL(k_in, k_out)
+    pel = NN.PEL(k_in, k_out)
     n = sum(p.numel() for p in pel.parameters())
     assert n == pel_parameter_count(k_in, k_out) == k_out + (k_out + 2) * k_in
 
@@ -57,22 +58,22 @@ def test_pel_parameter_count_is_the_papers(k_in, k_out):
 # --- the architecture -----------------------------------------------------------------------------
 def test_backbone_has_27_pels_with_bn_and_a_shortcut_every_3():
     net = build(width=16)
-    pels = [m for m in net.modules() if isinstance(m, R.PEL)]
-    bns = [m for m in net.modules() if isinstance(m, R.PointBatchNorm)]
-    units = [m for m in net.modules() if isinstance(m, R.ResidualUnit)]
+    pels = [m for m in net.modules() if isinstance(m, NN.PEL)]
+    bns = [m for m in net.modules() if isinstance(m, NN.PointBatchNorm)]
+    units = [m for m in net.modules() if isinstance(m, NN.ResidualUnit)]
     assert len(pels) == 27 and len(bns) == 27
     assert len(net.blocks) == 3 and all(len(b) == 3 for b in net.blocks)
     assert len(units) == 9
     for unit in units:
         kinds = [type(m) for m in unit.body]
-        assert kinds == [R.PEL, R.PointBatchNorm] * 3  # BN after each PEL
+        assert kinds == [NN.PEL, NN.PointBatchNorm] * 3  # BN after each PEL
     assert pels[0].weight.shape == (3, 16)  # first layer 3 -> K
     assert isinstance(units[0].shortcut, torch.nn.Linear)  # projection where widths differ
     assert all(isinstance(u.shortcut, torch.nn.Identity) for u in units[1:])
 
 
 def test_residual_unit_is_x_plus_f_without_activation():
-    unit = R.ResidualUnit(4, 4).eval()
+    unit = NN.ResidualUnit(4, 4).eval()
     x = torch.randn(2, 5, 4)
     torch.testing.assert_close(unit(x), x + unit.body(x))
 
@@ -135,14 +136,14 @@ def test_torch_decode_equals_bincodec_decode():
     rng = np.random.default_rng(0)
     for bins, radius in [(60, 1.0), (7, 0.5), (2, 3.0)]:
         dist = rng.uniform(0, 1, size=(4, 5, bins))
-        got = R.decode_bins(torch.from_numpy(dist), radius).numpy()
+        got = NN.decode_bins(torch.from_numpy(dist), radius).numpy()
         np.testing.assert_allclose(
             got, BinCodec(num_bins=bins, radius=radius).decode(dist), rtol=1e-12, atol=1e-12
         )
     # A one-hot distribution decodes to its bin centre, y = (b - 0.5) dd - r.
     one_hot = torch.zeros(60, dtype=torch.float64)
     one_hot[29] = 1  # b = 30
-    assert float(R.decode_bins(one_hot, 1.0)) == pytest.approx((30 - 0.5) * (2 / 60) - 1)
+    assert float(NN.decode_bins(one_hot, 1.0)) == pytest.approx((30 - 0.5) * (2 / 60) - 1)
 
 
 def test_chunked_detection_vote_equals_the_full_one(monkeypatch):

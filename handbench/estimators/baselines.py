@@ -14,9 +14,7 @@ The PointNet module imports torch only when a network is built.
 
 from __future__ import annotations
 
-import functools
 import itertools
-import types
 from pathlib import Path
 from typing import ClassVar
 
@@ -187,48 +185,12 @@ class PointNetRegressor(TorchEstimator):
                 raise HandbenchError(f"{name} must be a tuple of positive integers, got {value!r}")
         if not self.point_mlp:
             raise HandbenchError("point_mlp needs at least one layer")
-        return _nn().PointNetNet(tuple(self.point_mlp), tuple(self.head), 3 * int(num_joints))
+        from handbench.estimators.baselines_nn import PointNetNet
+
+        return PointNetNet(tuple(self.point_mlp), tuple(self.head), 3 * int(num_joints))
 
     def _loss(self, outputs, targets):
         return 0.5 * ((targets["vector"] - outputs["vector"]) ** 2).sum(dim=1).mean()
 
     def _targets(self, joints: np.ndarray) -> dict[str, np.ndarray]:
         return {"vector": joints.reshape(joints.shape[0], -1).astype(np.float32)}
-
-
-@functools.cache
-def _nn() -> types.SimpleNamespace:
-    """The torch module, defined on first use (this file must import without torch)."""
-    import torch
-    from torch import nn
-
-    class _PointBN(nn.BatchNorm1d):
-        """Batch norm over the channels of (B, N, K) point features (statistics over B x N)."""
-
-        def forward(self, x):
-            return super().forward(x.reshape(-1, x.shape[-1])).reshape(x.shape)
-
-    class PointNetNet(nn.Module):
-        """points (B, N, 3) -> {"vector": (B, J), "joints": (B, J/3, 3)}."""
-
-        def __init__(self, point_mlp, head, out_dim):
-            super().__init__()
-            layers, k = [], 3
-            for w in point_mlp:
-                layers += [nn.Linear(k, w), _PointBN(w), nn.ReLU()]
-                k = w
-            self.point_mlp = nn.Sequential(*layers)
-            layers = []
-            for w in head:
-                # No batch norm after pooling: a rank may see a single frame in a step.
-                layers += [nn.Linear(k, w), nn.ReLU()]
-                k = w
-            layers.append(nn.Linear(k, out_dim))
-            self.head = nn.Sequential(*layers)
-
-        def forward(self, points):
-            feats = self.point_mlp(points).amax(dim=1)  # (B, K): order-invariant
-            vector = self.head(feats)
-            return {"vector": vector, "joints": vector.reshape(vector.shape[0], -1, 3)}
-
-    return types.SimpleNamespace(torch=torch, PointNetNet=PointNetNet)
