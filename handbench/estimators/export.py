@@ -4,7 +4,7 @@
 point axes: input ``points`` (B, N, 3) float32 in the normalised frame, outputs ``joints``
 (B, J, 3) in the same frame and, for ResPEL, ``importance`` (B, N, 3 J) and (detection)
 ``distribution`` (B, 3 J, bins). ResPEL is exported in its folded inference form
-(:class:`handbench.estimators.respel.FoldedResPEL`: batch norm, Lambda and the pooled terms
+(:class:`handbench.estimators.respel_nn.FoldedResPEL`: batch norm, Lambda and the pooled terms
 folded into the matmuls), which is what ``predict`` runs; other torch estimators are exported as
 their network. The graph carries the estimator's name, parameters and joint layout as metadata
 (``handbench.*`` keys), so a deployed file says what it is.
