@@ -103,10 +103,12 @@ def test_group_summaries_sort_subjects_naturally():
 
 
 def test_seen_unseen_and_nyu_subjects():
+    from handbench.datasets.nyu import subject_of_test_frame
+
     labels = metrics.seen_unseen(["s1", "s2", "s3"], {"s1", "s3"})
     assert labels.tolist() == ["seen", "unseen", "seen"]
     # frames 1-2440 are subject 1, 2441-8252 subject 2
-    subjects = metrics.nyu_test_subjects(np.array([1, 2440, 2441, 8252]))
+    subjects = subject_of_test_frame(np.array([1, 2440, 2441, 8252]))
     assert subjects.tolist() == ["1", "1", "2", "2"]
 
 

@@ -115,9 +115,15 @@ def encode_depth(depth_mm: np.ndarray) -> np.ndarray:
     return img
 
 
-def subject_of_test_frame(index: int) -> str:
-    """Subject of 1-based test frame ``index`` (see :data:`TEST_SUBJECT2_FIRST_FRAME`)."""
-    return "2" if index >= TEST_SUBJECT2_FIRST_FRAME else "1"
+def subject_of_test_frame(index):
+    """Subject of 1-based test frame ``index`` (see :data:`TEST_SUBJECT2_FIRST_FRAME`).
+
+    Returns:
+        ``"1"`` or ``"2"``; for an array of indices, an array of them (the reader, the
+        evaluation of community files and the synthetic writer all use this one rule).
+    """
+    out = np.where(np.asarray(index) >= TEST_SUBJECT2_FIRST_FRAME, "2", "1")
+    return str(out) if out.ndim == 0 else out
 
 
 def frame_id(split: str, view: int, index: int) -> str:

@@ -1117,10 +1117,10 @@ def _from_file(path: Path, dataset: str | None, fmt: str, test_list) -> GroundTr
 
 def _nyu_subjects(frame_ids) -> np.ndarray | None:
     """NYU's two test subjects from ``test/depth_1_NNNNNNN.png`` ids (None for other ids)."""
-    from handbench.evaluation.metrics import nyu_test_subjects
+    from handbench.datasets.nyu import subject_of_test_frame
 
     numbers = nyu_frame_numbers(frame_ids)
-    return None if numbers is None else nyu_test_subjects(numbers)
+    return None if numbers is None else subject_of_test_frame(numbers)
 
 
 def _check_unique(got: JointsFile) -> dict[str, int]:

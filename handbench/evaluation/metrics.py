@@ -203,25 +203,6 @@ def seen_unseen(subjects: Sequence[str] | np.ndarray, seen_subjects) -> np.ndarr
     return np.where(seen, "seen", "unseen")
 
 
-#: Last test frame (1-based) of NYU's subject 1 (AWR's nyu_loader; verified on the GT).
-NYU_SUBJECT1_LAST_FRAME = 2440
-
-
-def nyu_test_subjects(frame_numbers: np.ndarray) -> np.ndarray:
-    """NYU test subject of each frame from its 1-based test index.
-
-    Frames 1-2440 show subject 1 (also the training subject), frames 2441-8252 subject 2.
-
-    Args:
-        frame_numbers: (F,) 1-based NYU test frame numbers (``test/depth_1_0000001.png`` is 1).
-
-    Returns:
-        (F,) str array of ``"1"`` / ``"2"``.
-    """
-    frame_numbers = np.asarray(frame_numbers)
-    return np.where(frame_numbers <= NYU_SUBJECT1_LAST_FRAME, "1", "2")
-
-
 def naive_success_curve(errors: np.ndarray, mode: str, thresholds=THRESHOLDS_MM) -> np.ndarray:
     """Readable reference for :func:`success_curve` (a loop over thresholds, as the community
     script writes it); used by the tests to check the fast version."""

@@ -61,7 +61,7 @@ import numpy as np
 from handbench.core.atomic import atomic_write_bytes, atomic_write_text
 from handbench.core.camera import CAMERAS, canonical_to_native, uvd_to_xyz, xyz_to_uvd
 from handbench.core.joints import NYU36, convert_joints
-from handbench.datasets import bighand, fhad, icvl, msra
+from handbench.datasets import bighand, fhad, icvl, msra, nyu
 from handbench.errors import HandbenchError
 from handbench.synth import hand as H
 from handbench.synth.render import SENSORS, FrameRequest, assign_subjects, render_frame
@@ -92,8 +92,6 @@ BIGHAND_README = "README.txt"
 FHAD_ACTIONS = ("open_juice_bottle", "close_milk", "put_tea_bag", "flip_sponge")
 #: Yaw (degrees) of NYU's side Kinects 2 and 3 about the hand, relative to the front Kinect 1.
 NYU_SIDE_VIEW_DEG = 50.0
-#: NYU test frames from this 1-based index on show subject "2" (the real rule, see datasets.md).
-NYU_TEST_SUBJECT2_FROM = 2441
 #: Hand scales of NYU's two subjects (subject 2 has a smaller hand).
 NYU_SCALES = {"1": 1.0, "2": 0.88}
 #: Default HANDS2017 scales: training subjects inside, unseen test subjects outside this band.
@@ -319,7 +317,7 @@ def plan_nyu(
     noise: bool = True,
     background: bool = True,
     side_view_deg: float = NYU_SIDE_VIEW_DEG,
-    test_subject2_from: int = NYU_TEST_SUBJECT2_FROM,
+    test_subject2_from: int = nyu.TEST_SUBJECT2_FIRST_FRAME,
 ) -> Plan:
     """The NYU layout: ``frames`` training poses and ``test_frames`` test poses, 3 Kinects each.
 
