@@ -182,6 +182,9 @@ def test_either_case_of_the_split_folders_reads(tmp_path, train_dir, test_dir):
             assert a.depth_path == root / folder / "images" / a.frame_id.rsplit("/", 1)[1]
             assert a.depth_path.is_file() and a.bbox_px == b.bbox_px and a.subject == b.subject
             np.testing.assert_array_equal(a.joints_mm, b.joints_mm)
+    (root / "training").symlink_to(root / train_dir)  # a link to the other spelling: the same
+    assert len(list(hands2017.read(root, "train"))) == len(before["train"])
+    (root / "training").unlink()
     (root / "training").mkdir()  # both spellings side by side: which one is meant?
     with pytest.raises(HandbenchError, match=r"holds both training/ and Training/: keep one"):
         list(hands2017.read(root, "train"))

@@ -147,6 +147,19 @@ def test_a_malformed_line_is_named(synthetic, tmp_path):
         list(icvl.read(root, "test"))
 
 
+def test_a_name_outside_the_depth_folder_is_refused(synthetic, tmp_path):
+    root = tmp_path / "raw"
+    shutil.copytree(synthetic, root)
+    ann = root / "Testing/test_seq_1.txt"
+    ann.write_bytes(ann.read_bytes().replace(b"test_seq_1/image_0000.png", b"../../x.png", 1))
+    outside = r"test_seq_1\.txt:1: \.\./\.\./x\.png is not a path inside"
+    with pytest.raises(InputFormatError, match=outside):
+        list(icvl.read(root, "test"))
+    records = list(icvl.read(root, "test", on_error="skip"))
+    assert records[0].frame_id == f"{ann}:1" and is_skipped(records[0])
+    assert not any(".." in r.frame_id for r in records)
+
+
 def test_missing_tree(tmp_path):
     with pytest.raises(HandbenchError) as info:
         list(icvl.read(tmp_path, "test"))

@@ -137,6 +137,8 @@ def split_dir(root: Path, split: str) -> Path:
     except OSError:
         names = set()
     found = [n for n in SPLIT_DIR_NAMES[split] if n in names and (Path(root) / n).is_dir()]
+    if len(found) > 1 and os.path.samefile(Path(root) / found[0], Path(root) / found[1]):
+        found = found[:1]  # a link to the other spelling
     if len(found) > 1:
         raise HandbenchError(
             f"{root} holds both {found[0]}/ and {found[1]}/: keep one HANDS2017 {split} folder"

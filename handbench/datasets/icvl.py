@@ -48,7 +48,7 @@ from handbench.datasets._text import (
     skipped,
 )
 from handbench.datasets.base import CorpusSpec, FrameRecord
-from handbench.errors import HandbenchError
+from handbench.errors import HandbenchError, InputFormatError
 
 NAME = "icvl"
 HOMEPAGE = "https://labicvl.github.io/hand.html"
@@ -172,6 +172,12 @@ def read(
                 yield skipped(where, ann_path, f"{where}: {msg}")
                 continue
             rel = name.replace("\\", "/")
+            if rel.startswith("/") or ".." in rel.split("/"):
+                msg = f"{name} is not a path inside {root / depth_rel}"
+                if on_error == "raise":
+                    raise InputFormatError(ann_path, msg, line=lineno)
+                yield skipped(where, ann_path, f"{where}: {msg}")
+                continue
             if split == "train" and not rotated and is_rotated_copy(rel):
                 continue
             fid = f"{depth_rel}/{rel}"
