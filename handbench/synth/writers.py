@@ -299,6 +299,32 @@ def _count(name: str, value, minimum: int = 1) -> int:
     return int(value)
 
 
+def _folder_names(name: str, given, known: Sequence[str], *, others: bool) -> list[str]:
+    """``given`` folder names, or a count of the first of ``known``; ``others``: names outside
+    ``known`` are allowed (any non-empty folder name)."""
+    if isinstance(given, (int, np.integer)) and not isinstance(given, bool):
+        n = _count(name, given)
+        if n > len(known):
+            raise HandbenchError(f"{name} must be <= {len(known)} or a list of names, not {n}")
+        return list(known[:n])
+    names = [str(a) for a in given]
+    if others:
+        bad = [a for a in names if not a or "/" in a or a.strip() != a]
+    else:
+        bad = [a for a in names if a not in known]
+    if not names or bad:
+        allowed = "non-empty folder names" if others else f"names among {', '.join(known)}"
+        raise HandbenchError(f"{name} must be {allowed}, not {given!r}")
+    return names
+
+
+def _spread(frames: int, keys: list) -> list[tuple]:
+    """``(key, count)`` of the keys that get frames when ``frames`` are spread over ``keys`` as
+    evenly as possible (the first ones get one more)."""
+    q, r = divmod(frames, len(keys))
+    return [(key, q + (k < r)) for k, key in enumerate(keys) if q + (k < r) > 0]
+
+
 def _scales(name: str, given, default: Sequence[float], n: int) -> list[float]:
     if given is None:
         return [float(s) for s in default[:n]]
@@ -571,24 +597,11 @@ def plan_fhad(
     if annotation_dir not in fhad.ANNOTATION_DIRS:
         known = ", ".join(fhad.ANNOTATION_DIRS)
         raise HandbenchError(f"annotation_dir must be one of {known}, not {annotation_dir!r}")
-    if isinstance(actions, (int, np.integer)) and not isinstance(actions, bool):
-        n_act = _count("actions", actions)
-        if n_act > len(FHAD_ACTIONS):
-            raise HandbenchError(
-                f"actions must be <= {len(FHAD_ACTIONS)} or a list of names, not {n_act}"
-            )
-        action_names = list(FHAD_ACTIONS[:n_act])
-    else:
-        action_names = [str(a) for a in actions]
-        bad = [a for a in action_names if not a or "/" in a or a.strip() != a]
-        if not action_names or bad:
-            raise HandbenchError(f"actions must be non-empty folder names, not {actions!r}")
+    action_names = _folder_names("actions", actions, FHAD_ACTIONS, others=True)
     ids = [str(k + 1) for k in range(n_subj)]
     scales = _subject_scales(ids, subject_scales)
     order = [(s, a, str(q + 1)) for q in range(n_seq) for a in action_names for s in ids]
-    counts = [frames // len(order) + (1 if k < frames % len(order) else 0)
-              for k in range(len(order))]  # fmt: skip
-    seqs = [(key, c) for key, c in zip(order, counts, strict=True) if c > 0]
+    seqs = _spread(frames, order)
     jobs = []
     index = 0
     for (s, a, q), c in seqs:
@@ -737,22 +750,11 @@ def plan_msra(
     n_subj = _count("subjects", subjects)
     if n_subj > len(msra.SUBJECTS):
         raise HandbenchError(f"subjects must be <= {len(msra.SUBJECTS)}, not {n_subj}")
-    if isinstance(gestures, (int, np.integer)) and not isinstance(gestures, bool):
-        n_g = _count("gestures", gestures)
-        if n_g > len(msra.GESTURES):
-            raise HandbenchError(f"gestures must be <= {len(msra.GESTURES)}, not {n_g}")
-        names = list(msra.GESTURES[:n_g])
-    else:
-        names = [str(g) for g in gestures]
-        if not names or any(g not in msra.GESTURES for g in names):
-            known = ", ".join(msra.GESTURES)
-            raise HandbenchError(f"gestures must be MSRA gesture names ({known}), not {gestures!r}")
+    names = _folder_names("gestures", gestures, msra.GESTURES, others=False)
     ids = list(msra.SUBJECTS[:n_subj])
     scales = _subject_scales(ids, subject_scales)
     order = [(s, g) for g in names for s in ids]
-    counts = [frames // len(order) + (1 if k < frames % len(order) else 0)
-              for k in range(len(order))]  # fmt: skip
-    folders = [(key, c) for key, c in zip(order, counts, strict=True) if c > 0]
+    folders = _spread(frames, order)
     jobs = []
     for (s, g), c in folders:
         for t in range(c):
