@@ -124,3 +124,20 @@ def test_missing_tree(tmp_path):
         list(msra.read(tmp_path, "P0"))
     msg = str(info.value)
     assert msg.startswith(f"MSRA raw tree not found at {tmp_path}") and msra.HOMEPAGE in msg
+
+
+def test_fold_stores(tmp_path, monkeypatch):
+    from handbench.datasets import fold_stores
+
+    monkeypatch.setenv("HANDBENCH_HOME", str(tmp_path))
+    with pytest.raises(HandbenchError, match=r"need a store per fold; missing .*msra-P0\.zarr"):
+        fold_stores("msra", "P3")
+    for s in msra.SUBJECTS:
+        (tmp_path / "prepared" / f"msra-{s}.zarr").mkdir(parents=True)
+    train, test = fold_stores("msra", "P3")
+    assert test == tmp_path / "prepared/msra-P3.zarr"
+    assert [p.name for p in train] == [f"msra-{s}.zarr" for s in msra.SUBJECTS if s != "P3"]
+    with pytest.raises(HandbenchError, match=r"unknown msra fold 'P9'"):
+        fold_stores("msra", "P9")
+    with pytest.raises(HandbenchError, match=r"nyu has a fixed train/test split"):
+        fold_stores("nyu", "P3")

@@ -38,6 +38,7 @@ __all__ = [
     "FrameRecord",
     "corpora",
     "corpus_names",
+    "fold_stores",
     "get_corpus",
     "prepare_corpus",
     "prepare_splits",
@@ -134,6 +135,40 @@ def corpora() -> dict[str, CorpusSpec]:
 def prepare_splits(spec: CorpusSpec) -> tuple[str, ...]:
     """The splits ``split="all"`` prepares: every split of the corpus but a reader-level ``all``."""
     return tuple(s for s in spec.splits if s != "all")
+
+
+def fold_stores(spec, fold: str, stores=None) -> tuple[list[Path], Path]:
+    """The training stores and the test store of one fold of a leave-one-out corpus.
+
+    Args:
+        spec: a :class:`CorpusSpec` with :attr:`~CorpusSpec.folds` (MSRA), or its name.
+        fold: one of its folds (``"P3"``): tested, the others train.
+        stores: fold -> store path; default ``$HANDBENCH_HOME/prepared/<corpus>-<fold>.zarr``
+            (where ``handbench prepare`` writes them).
+
+    Returns:
+        ``(training stores, test store)``.
+
+    Raises:
+        HandbenchError: the corpus has no folds, the fold is unknown, or a store is missing.
+    """
+    from handbench.paths import default_store
+
+    spec = get_corpus(spec)
+    if not spec.folds:
+        raise HandbenchError(f"{spec.name} has a fixed train/test split, not folds")
+    if fold not in spec.folds:
+        raise HandbenchError(
+            f"unknown {spec.name} fold {fold!r}: choose one of {', '.join(spec.folds)}"
+        )
+    paths = {f: Path(stores[f]) if stores else default_store(spec.name, f) for f in spec.folds}
+    missing = [str(p) for p in paths.values() if not p.exists()]
+    if missing:
+        raise HandbenchError(
+            f"the {spec.name} folds need a store per fold; missing {', '.join(missing[:3])}"
+            f"{' ...' if len(missing) > 3 else ''}: run `handbench prepare {spec.name}`"
+        )
+    return [paths[f] for f in spec.folds if f != fold], paths[fold]
 
 
 def default_center_source(records, centers) -> str:

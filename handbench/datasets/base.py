@@ -76,6 +76,9 @@ class CorpusSpec:
             the image's first ``r`` rows (the others 0) and still checks the whole file; prepare
             then decodes a frame only down to its crop where the crop is known beforehand.
         prepare: the ``prepare_<corpus>`` function.
+        folds: the splits of a leave-one-out protocol (MSRA: its nine subjects), each tested
+            by a model trained on the others (:func:`handbench.datasets.fold_stores`); ``()``
+            for a corpus with a fixed train/test split.
     """
 
     name: str
@@ -93,3 +96,4 @@ class CorpusSpec:
     read: Callable[..., Iterator[FrameRecord]] = field(repr=False)
     load_depth: Callable[[Path], np.ndarray] = field(repr=False)
     prepare: Callable[..., object] = field(repr=False)
+    folds: tuple[str, ...] = ()

@@ -292,4 +292,5 @@ SPEC = CorpusSpec(
     read=read,
     load_depth=load_depth,
     prepare=prepare_msra,
+    folds=SUBJECTS,
 )
