@@ -64,6 +64,16 @@ def test_training_view_drops_the_skipped_frames_of_every_part(stores):
     assert "P1/1/000003_depth.bin" not in view.frame_ids.tolist()
 
 
+def test_it_tells_what_it_is_made_of(stores):
+    view = ConcatPointSet(stores)
+    assert view.path == "+".join(str(s.path) for s in stores) and view.has_joints
+    assert view.attrs["parts"] == [str(s.path) for s in stores] and view.attrs["num_frames"] == 43
+    other = ConcatPointSet(stores[:2])
+    assert other.attrs["inputs_hash"] != view.attrs["inputs_hash"]  # another set of stores
+    assert ConcatPointSet(stores).attrs["inputs_hash"] == view.attrs["inputs_hash"]
+    assert view.config == stores[0].config
+
+
 def test_parts_must_agree(stores, tmp_path):
     other = make_fake_pointset(frames=4, points=32, joints=21, dataset="nyu")
     with pytest.raises(HandbenchError, match="stores of datasets"):

@@ -583,6 +583,11 @@ class ConcatPointSet:
     own transform. Leave-one-subject-out training (MSRA) trains on the other subjects' stores
     through this view, without copying them into one store.
 
+    It also carries what a store tells about itself, for reports and model provenance:
+    ``path`` (the parts' paths joined by ``+``), ``split`` (theirs, joined), ``has_joints``,
+    ``config`` (the first part's) and ``attrs`` whose ``config_hash`` and ``inputs_hash`` hash
+    the parts' own (so a model trained on one set of stores is not reused for another).
+
     Raises:
         HandbenchError: no parts, or parts of different datasets, layouts or point counts.
     """
@@ -611,6 +616,18 @@ class ConcatPointSet:
             if all(hasattr(p, name) for p in self.parts):
                 setattr(self, name, np.concatenate([np.asarray(getattr(p, name))
                                                     for p in self.parts]))  # fmt: skip
+        self.path = "+".join(str(getattr(p, "path", "?")) for p in self.parts)
+        self.split = "+".join(str(getattr(p, "split", "?")) for p in self.parts)
+        self.has_joints = all(getattr(p, "has_joints", True) for p in self.parts)
+        attrs = [dict(getattr(p, "attrs", {}) or {}) for p in self.parts]
+        self.config = dict(getattr(first, "config", None) or attrs[0].get("config", {}) or {})
+        self.attrs = {
+            **attrs[0],
+            "num_frames": len(self),
+            "config_hash": _joint_hash([a.get("config_hash") for a in attrs]),
+            "inputs_hash": _joint_hash([a.get("inputs_hash") for a in attrs]),
+            "parts": [str(getattr(p, "path", "")) for p in self.parts],
+        }
 
     def __len__(self) -> int:
         return int(self.offsets[-1])
@@ -627,6 +644,13 @@ class ConcatPointSet:
             sel = np.flatnonzero(part == k)
             out[sel] = self.parts[k].to_camera(flat[sel] - self.offsets[k], batch[sel])
         return out if idx.ndim else out[0]
+
+
+def _joint_hash(values) -> str:
+    """16 hex digits of the SHA-256 of a list of hashes (in order)."""
+    import hashlib
+
+    return hashlib.sha256("\0".join(map(str, values)).encode()).hexdigest()[:16]
 
 
 class _ConcatArray:
