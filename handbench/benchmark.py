@@ -418,12 +418,20 @@ def _seen_subjects(train_store, test_store) -> list[str] | None:
     return sorted(train & test, key=lambda s: (0, int(s), "") if s.isdigit() else (1, 0, s))
 
 
+def _store_path(store) -> str | list[str]:
+    """A store's resolved path; for several stores seen as one (a fold's training set), the
+    list of theirs."""
+    parts = getattr(store, "parts", None) or [store]
+    paths = [str(Path(p.path).expanduser().resolve()) for p in parts]
+    return paths[0] if len(paths) == 1 else paths
+
+
 def _store_summary(store) -> dict:
     config = dict(getattr(store, "config", None) or store.attrs.get("config", {}) or {})
     subjects = [s for s in dict.fromkeys(_strings(store.subjects)) if s]
     valid = np.asarray(getattr(store, "valid", np.ones(len(store), bool)), dtype=bool)
     return {
-        "path": str(Path(store.path).expanduser().resolve()),
+        "path": _store_path(store),
         "dataset": store.dataset,
         "split": store.split,
         "layout": store.layout,
@@ -540,8 +548,9 @@ def _command(spec: dict) -> str:
         parts.append(f"--set {key}={value}")
     if spec["epochs"] is not None:
         parts.append(f"--epochs {spec['epochs']}")
+    trains = spec["train"] if isinstance(spec["train"], list) else [spec["train"]]
+    parts += [f"--train {t}" for t in trains]
     parts += [
-        f"--train {spec['train']}",
         f"--test {spec['test']}",
         f"--points {spec['points']}",
         f"--seed {spec['seed']}",
@@ -706,7 +715,7 @@ def run_benchmark(
             "preset": preset,
             "overrides": _jsonable(dict(params or {})),
             "epochs": epochs,
-            "train": str(Path(train_store.path).expanduser().resolve()),
+            "train": _store_path(train_store),
             "test": str(Path(test_store.path).expanduser().resolve()),
             "points": int(points),
             "seed": int(seed),
@@ -1501,3 +1510,132 @@ __all__ = [
     "summary_line",
     "time_inference",
 ]
+
+
+# --- leave-one-out folds (MSRA) -----------------------------------------------------------------
+FOLDS_FILE = "folds.json"
+FOLDS_MARKDOWN_FILE = "folds.md"
+
+
+@dataclasses.dataclass
+class FoldsResult:
+    """What :func:`run_folds` produced.
+
+    Attributes:
+        out: the folder holding one benchmark report per fold and ``folds.json`` / ``folds.md``.
+        folds: fold -> its :class:`BenchmarkResult`.
+        pooled: the evaluation of every fold's test frames together (what papers report for a
+            leave-one-subject-out benchmark), as :func:`handbench.evaluation.report.evaluate_arrays`
+            returns it, with ``per_subject`` the per-fold errors.
+    """
+
+    out: Path
+    folds: dict
+    pooled: dict
+
+    @property
+    def mean_error_mm(self) -> float:
+        return float(self.pooled["mean_error_mm"])
+
+
+def default_folds_dir(name: str, preset: str | None, dataset: str) -> Path:
+    """``$HANDBENCH_HOME/reports/<estimator>[-<preset>]_<dataset>-folds``."""
+    from handbench.paths import handbench_home
+
+    return handbench_home() / "reports" / f"{_default_label(name, preset)}_{dataset}-folds"
+
+
+def run_folds(
+    estimator: str,
+    dataset: str,
+    folds: Sequence[str] | None = None,
+    *,
+    stores: dict | None = None,
+    out=None,
+    label: str | None = None,
+    progress: bool = True,
+    log: Callable[[str], None] | None = None,
+    **benchmark_options,
+) -> FoldsResult:
+    """Leave-one-out benchmark: for each fold, fit on the others' stores, test on its own.
+
+    Every fold is one :func:`run_benchmark` (its report in ``out/<fold>``: the same fit,
+    prediction, scoring and timing as any benchmark), trained on a :class:`ConcatPointSet` of
+    the other folds' stores. The pooled score takes every fold's test frames together, as the
+    papers report MSRA (the mean over all 76,375 frames, not the mean of the nine means).
+
+    Args:
+        estimator: a registered estimator name.
+        dataset: a corpus with folds (:attr:`CorpusSpec.folds`; MSRA).
+        folds: the folds to run (default all); the pooled score covers those run.
+        stores: fold -> store path (default ``$HANDBENCH_HOME/prepared/<dataset>-<fold>.zarr``).
+        out: the report folder (default :func:`default_folds_dir`).
+        label: the method's name (default ``estimator-preset``).
+        **benchmark_options: passed to :func:`run_benchmark` (``preset``, ``params``,
+            ``epochs``, ``points``, ``seed``, ``joints``, ``threads``, ``plots`` ...).
+
+    Returns:
+        A :class:`FoldsResult`.
+    """
+    from handbench.datasets import fold_stores, get_corpus
+    from handbench.estimators.data import ConcatPointSet
+    from handbench.storage import open_prepared
+
+    say = log or (_stderr if progress else _quiet)
+    spec = get_corpus(dataset)
+    chosen = list(folds or spec.folds)
+    plan = {k: fold_stores(spec, k, stores) for k in chosen}  # every store checked up front
+    preset = benchmark_options.get("preset")
+    label = label or _default_label(estimator, preset)
+    out = Path(out).expanduser() if out is not None else default_folds_dir(estimator, preset,
+                                                                            spec.name)  # fmt: skip
+    results: dict[str, BenchmarkResult] = {}
+    tests = []
+    for k in chosen:
+        train_paths, test_path = plan[k]
+        train = ConcatPointSet([open_prepared(p) for p in train_paths])
+        test = open_prepared(test_path)
+        say(f"fold {k}: train on {len(train)} frames of {len(train_paths)} stores, test on {k}")
+        results[k] = run_benchmark(
+            estimator, train, test, out=out / k, label=f"{label} {k}", progress=progress,
+            log=log, **benchmark_options,
+        )  # fmt: skip
+        tests.append(test)
+    pooled_test = ConcatPointSet(tests)
+    layout = next(iter(results.values())).report.get("layout")
+    joints = np.concatenate([r.joints_mm for r in results.values()])
+    # Each frame's subject is its fold: per_subject holds the per-fold errors.
+    pooled = _score_arrays(joints, layout, pooled_test, label, None)
+    doc = {
+        "handbench_folds": REPORT_FORMAT,
+        "dataset": spec.name,
+        "label": label,
+        "folds": {
+            k: {"report": k, "frames": len(t), "mean_error_mm": r.mean_error_mm}
+            for (k, r), t in zip(results.items(), tests, strict=True)
+        },
+        "pooled": _compact(pooled),
+    }
+    out.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(out / FOLDS_FILE, dumps(doc))
+    atomic_write_text(out / FOLDS_MARKDOWN_FILE, folds_markdown(doc))
+    mean = pooled["mean_error_mm"]
+    say(f"folds {label}: {len(chosen)} folds, pooled mean {mean:.2f} mm -> {out}")
+    return FoldsResult(out, results, pooled)
+
+
+def folds_markdown(doc: dict) -> str:
+    """A fold table: one row per fold, then the pooled row (every test frame together)."""
+    lines = [
+        f"# {doc['label']} on {doc['dataset']}, leave one out",
+        "",
+        "| fold | test frames | mean error (mm) |",
+        "|---|---:|---:|",
+    ]
+    for k, fold in doc["folds"].items():
+        lines.append(f"| {k} | {fold['frames']} | {fold['mean_error_mm']:.2f} |")
+    pooled = doc["pooled"]
+    lines.append(f"| **all** | {pooled['frames']} | **{pooled['mean_error_mm']:.2f}** |")
+    lines += ["", "The pooled row scores every fold's test frames together (as papers report "
+              "a leave-one-subject-out benchmark), not the mean of the fold means."]  # fmt: skip
+    return "\n".join(lines) + "\n"

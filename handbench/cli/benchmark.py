@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import click
@@ -32,17 +33,26 @@ def _points_list(text: str | None) -> tuple[int, ...]:
 )
 @click.option(
     "--train",
-    "train_path",
+    "train_paths",
     type=click.Path(path_type=Path),
-    required=True,
-    help="Prepared training store.",
+    multiple=True,
+    help="Prepared training store (repeatable: several stores train as one).",
 )
 @click.option(
     "--test",
     "test_path",
     type=click.Path(path_type=Path),
-    required=True,
     help="Prepared test store (with ground truth).",
+)
+@click.option(
+    "--folds",
+    metavar="all|K,K,...",
+    help="Leave-one-out benchmark of --dataset (MSRA: P0 ... P8): each fold trains on the "
+    "others' stores and tests on its own; prints each fold and the pooled score.",
+)
+@click.option(
+    "--dataset",
+    help="With --folds: the corpus whose folds run [default: the one corpus with folds].",
 )
 @click.option("--preset", help="Named parameter set of the estimator (e.g. tiny, paper).")
 @click.option(
@@ -108,8 +118,10 @@ def _points_list(text: str | None) -> tuple[int, ...]:
 @click.option("-q", "--quiet", is_flag=True, help="No progress bars.")
 def benchmark(
     name,
-    train_path,
+    train_paths,
     test_path,
+    folds,
+    dataset,
     preset,
     sets,
     epochs,
@@ -140,31 +152,61 @@ def benchmark(
           --test ~/handbench/prepared/hands2017-test.zarr --out reports/respel
       handbench benchmark --estimator mean-pose --train ... --test ... --out reports/mean \\
           --compare reports/respel
+      handbench benchmark --estimator respel --preset tiny --folds all --dataset msra
     """
     from handbench.benchmark import compare, load_report, run_benchmark, summary_line
     from handbench.cli.train import parse_sets
 
     params = parse_sets(sets)
     previous = [load_report(p) for p in others]  # fail on a wrong --compare before training
+    common = dict(
+        preset=preset, params=params, epochs=epochs, points=points, seed=seed,
+        eval_points=_points_list(eval_points), timing_points=_points_list(timing_points),
+        joints=joints, threads=threads,
+    )  # fmt: skip
+    if folds is not None:
+        _run_folds(name, folds, dataset, train_paths, test_path, model_dir, label, out, quiet,
+                   common)  # fmt: skip
+        return
+    if not train_paths or test_path is None:
+        raise HandbenchError("name the stores: --train STORE --test STORE (or --folds all)")
     result = run_benchmark(
-        name,
-        train_path,
-        test_path,
-        preset=preset,
-        params=params,
-        epochs=epochs,
-        points=points,
-        seed=seed,
-        out=out,
-        model_dir=model_dir,
-        eval_points=_points_list(eval_points),
-        timing_points=_points_list(timing_points),
-        joints=joints,
-        label=label,
-        threads=threads,
-        progress=not quiet,
-    )
+        name, _training_data(train_paths), test_path, out=out, model_dir=model_dir, label=label,
+        progress=not quiet, **common,
+    )  # fmt: skip
     click.echo(summary_line(result))
     if previous:
         click.echo(compare([result, *previous]), nl=False)
     click.echo(f"report: {result.out / 'report.md'}")
+
+
+def _training_data(paths):
+    """One store path, or several opened stores seen as one."""
+    if len(paths) == 1:
+        return paths[0]
+    from handbench.estimators.data import ConcatPointSet
+    from handbench.storage import open_prepared
+
+    missing = [str(p) for p in paths if not Path(p).expanduser().exists()]
+    if missing:
+        raise HandbenchError(f"--train {missing[0]}: no such prepared store")
+    return ConcatPointSet([open_prepared(Path(p).expanduser()) for p in paths])
+
+
+def _run_folds(name, folds, dataset, train_paths, test_path, model_dir, label, out, quiet, common):
+    from handbench.benchmark import folds_markdown, run_folds
+    from handbench.datasets import corpora
+
+    if train_paths or test_path is not None or model_dir is not None:
+        raise HandbenchError("--folds picks the stores of each fold: drop --train, --test and "
+                             "--model-dir")  # fmt: skip
+    with_folds = [n for n, spec in corpora().items() if spec.folds]
+    dataset = dataset or (with_folds[0] if len(with_folds) == 1 else None)
+    if dataset is None:
+        raise HandbenchError(f"name the corpus: --dataset {'|'.join(with_folds)}")
+    chosen = None if folds == "all" else [f.strip() for f in folds.split(",") if f.strip()]
+    result = run_folds(name, dataset, chosen, out=out, label=label, progress=not quiet,
+                       **common)  # fmt: skip
+    doc = json.loads((result.out / "folds.json").read_text())
+    click.echo(folds_markdown(doc), nl=False)
+    click.echo(f"report: {result.out / 'folds.md'}")

@@ -1,0 +1,73 @@
+"""``handbench benchmark --folds``: MSRA's leave-one-subject-out protocol on a synthetic tree.
+
+Each fold trains on the other subjects' stores (seen as one through ConcatPointSet) and tests on
+its own; the pooled score is recomputed here from the fold's prediction files and the stores'
+ground truth, frame by frame (a mean over every test frame, not the mean of the fold means).
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from handbench.cli import cli
+from handbench.datasets import msra
+from handbench.evaluation.formats import read_joints
+from handbench.storage import open_prepared
+from handbench.synth import write_raw
+
+
+@pytest.fixture(scope="module")
+def home(tmp_path_factory):
+    home = tmp_path_factory.mktemp("home")
+    env = {"HANDBENCH_HOME": str(home)}
+    write_raw("msra", home / "data/msra", frames=40, gestures=1)  # 4-5 frames per subject
+    result = CliRunner().invoke(cli, ["prepare", "msra", "--points", "128", "-q"], env=env)
+    assert result.exit_code == 0, result.output
+    return home, env
+
+
+def test_folds_all_trains_on_the_others_and_pools_every_frame(home):
+    root, env = home
+    result = CliRunner().invoke(
+        cli, ["benchmark", "--estimator", "mean-pose", "--folds", "all", "-q"], env=env,
+        catch_exceptions=False,
+    )  # fmt: skip
+    assert result.exit_code == 0, result.output
+    out = root / "reports/mean-pose_msra-folds"
+    doc = json.loads((out / "folds.json").read_text())
+    assert list(doc["folds"]) == list(msra.SUBJECTS)
+    errors = []
+    for k in msra.SUBJECTS:
+        report = json.loads((out / k / "report.json").read_text())
+        assert report["test_store"]["subjects"] == [k]
+        assert report["train_store"]["subjects"] == [s for s in msra.SUBJECTS if s != k]
+        assert report["command"].count("--train ") == 8
+        test = open_prepared(root / f"prepared/msra-{k}.zarr")
+        pred = read_joints(out / k / "predictions.txt", dataset="msra").joints_mm
+        err = np.linalg.norm(pred - np.asarray(test.joints_mm[:]), axis=-1)  # (F, 21)
+        assert doc["folds"][k]["mean_error_mm"] == pytest.approx(err.mean(), abs=1e-3)
+        errors.append(err)
+    pooled = np.concatenate(errors)
+    assert doc["pooled"]["frames"] == len(pooled) == 40
+    assert doc["pooled"]["mean_error_mm"] == pytest.approx(pooled.mean(), abs=1e-3)
+    fold_means = [e.mean() for e in errors]
+    assert abs(np.mean(fold_means) - pooled.mean()) > 1e-6  # unequal folds: not the same
+    assert "| **all** | 40 |" in result.output
+
+
+def test_one_fold_and_the_errors(home):
+    root, env = home
+    runner = CliRunner()
+    ok = runner.invoke(cli, ["benchmark", "--estimator", "mean-pose", "--folds", "P3",
+                             "--dataset", "msra", "--out", str(root / "one"), "-q"], env=env)
+    assert ok.exit_code == 0, ok.output
+    assert list(json.loads((root / "one/folds.json").read_text())["folds"]) == ["P3"]
+    bad = runner.invoke(cli, ["benchmark", "--estimator", "mean-pose", "--folds", "P9"], env=env)
+    assert bad.exit_code != 0 and "unknown msra fold 'P9'" in str(bad.exception or bad.output)
+    both = runner.invoke(cli, ["benchmark", "--estimator", "mean-pose", "--folds", "all",
+                               "--train", "x.zarr"], env=env)  # fmt: skip
+    assert "--folds picks the stores of each fold" in str(both.exception or both.output)
