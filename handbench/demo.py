@@ -200,6 +200,21 @@ def _check_out(out: Path) -> None:
         )
 
 
+def _describe(cfg: DemoConfig, seed: int) -> str:
+    name = {id(FULL): "full demo", id(QUICK): "--quick demo"}.get(id(cfg), "custom-sized demo")
+    return f"{name}, seed {seed}"
+
+
+def _check_replacing(state, out: Path, settings_hash: str, run: str, overwrite: bool) -> None:
+    """Refuse to replace the results of a run with other settings unless ``overwrite``."""
+    before = state.doc.get("run")
+    if before and before.get("hash") != settings_hash and not overwrite:
+        raise HandbenchError(
+            f"--out {out} holds the results of a {before.get('settings')} run; this "
+            f"{run} would replace them: add --overwrite, or choose another --out"
+        )
+
+
 def run_demo(
     out,
     *,
@@ -209,6 +224,7 @@ def run_demo(
     threads: int | None = DEFAULT_THREADS,
     progress: bool = True,
     echo: Callable[[str], None] | None = None,
+    overwrite: bool = False,
 ) -> DemoResult:
     """Run the demo into the folder ``out`` (see the module notes).
 
@@ -220,6 +236,8 @@ def run_demo(
         threads: torch threads (default :data:`DEFAULT_THREADS`; None: torch's choice).
         progress: progress bars and stage headers on stderr.
         echo: where stage headers go (default: stderr).
+        overwrite: replace the results of an earlier run with other sizes or seed (otherwise
+            refused: ``--quick`` into a full demo's folder would replace its results).
 
     Returns:
         A :class:`DemoResult`; its ``table`` is what the command prints.
@@ -230,18 +248,21 @@ def run_demo(
         compare,
         ensure_stores,
         ensure_synth,
+        _hash,
         run_benchmark,
     )
 
     cfg = config or (QUICK if quick else FULL)
     out = Path(out).expanduser()
     _check_out(out)
+    state = StageState(out / STATE_FILE)
+    settings_hash = _hash({"config": dataclasses.asdict(cfg), "seed": seed})
+    _check_replacing(state, out, settings_hash, _describe(cfg, seed), overwrite)
     out.mkdir(parents=True, exist_ok=True)
     say = echo or (lambda m: print(m, file=sys.stderr, flush=True))
     if not progress and echo is None:
         say = lambda m: None  # noqa: E731
-    state = StageState(out / STATE_FILE)
-    state.mark("started", "1")
+    state.mark("run", {"hash": settings_hash, "settings": _describe(cfg, seed)})
     raw = out / "raw"
     stores_dir = out / "stores"
     t_start = time.perf_counter()

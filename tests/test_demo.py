@@ -99,3 +99,17 @@ def test_demo_refuses_a_foreign_folder(tmp_path, capsys):
     err = capsys.readouterr().err
     assert err.startswith("error: ") and "not written by handbench demo" in err
     assert (tmp_path / "mine.txt").read_text() == "keep"
+
+
+def test_other_settings_do_not_replace_the_results_without_overwrite(demo_run, capsys):
+    out, _ = demo_run
+    before = (out / "reports" / "respel" / "report.json").read_bytes()
+    with pytest.raises(SystemExit) as exc:
+        main(["demo", "--quick", "--out", str(out), "--seed", "2", "-q"])
+    assert exc.value.code == 2
+    err = capsys.readouterr().err
+    assert err == (
+        f"error: --out {out} holds the results of a --quick demo, seed 1 run; this --quick "
+        "demo, seed 2 would replace them: add --overwrite, or choose another --out\n"
+    )
+    assert (out / "reports" / "respel" / "report.json").read_bytes() == before

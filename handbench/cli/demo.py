@@ -29,16 +29,24 @@ import click
     show_default=True,
     help="torch threads (one is fastest for the demo's small networks on a busy machine).",
 )
+@click.option(
+    "--overwrite",
+    is_flag=True,
+    help="Replace the results of an earlier run with other sizes or seed in --out.",
+)
 @click.option("-q", "--quiet", is_flag=True, help="No progress bars or stage headers.")
-def demo(out, seed, quick, threads, quiet):
+def demo(out, seed, quick, threads, overwrite, quiet):
     """Run the whole toolkit on synthetic data in the HANDS2017 layout, on this CPU.
 
     synth (training set; test set of seen and unseen subjects) -> prepare -> train ResPEL and
     the baselines (PointNet-style, mean pose) -> predict -> evaluate (seen/unseen) -> report
     -> HANDS2017 submission zip (checked), then a table and the paths of the plots and reports.
-    The full demo takes a few minutes on 2 cores; --quick takes seconds.
+    The full demo takes a few minutes on 2 cores; --quick takes seconds. Rerunning into the
+    same --out reuses its finished stages; other sizes or seed need --overwrite.
     """
     from handbench.demo import run_demo
 
-    result = run_demo(out, seed=seed, quick=quick, threads=threads, progress=not quiet)
+    result = run_demo(
+        out, seed=seed, quick=quick, threads=threads, progress=not quiet, overwrite=overwrite
+    )
     click.echo(result.table)

@@ -6,6 +6,7 @@ from pathlib import Path
 
 import click
 
+from handbench.errors import HandbenchError
 from handbench.evaluation.formats import FORMATS
 
 _FRAMES_HELP = "Expected test frames 1..N (default 295510, the official test set)."
@@ -14,6 +15,7 @@ _BBOX_HELP = (
     "(use it for a smaller or synthetic test set)."
 )
 _LIST_HELP = "A file of test frame names/ids, one per line: the expected set."
+_STORE_HELP = "A prepared HANDS2017 test store: its frames are the expected set."
 
 
 def _size(nbytes: int) -> str:
@@ -29,15 +31,17 @@ def submit():
 @click.option(
     "--pred",
     type=click.Path(path_type=Path),
-    required=True,
+    default=None,
     help="Predictions: a handbench file, HANDS2017 result lines, .npy (F, 21, 3) "
-    "in index order, or a submission zip.",
+    "in index order, or a submission zip  [default: the one file "
+    "$HANDBENCH_HOME/predictions/*/hands2017-test.txt that `handbench predict` wrote for "
+    "the default test store].",
 )
 @click.option(
     "--out",
     type=click.Path(path_type=Path),
-    required=True,
-    help="The zip to write (result.txt at its root).",
+    default=None,
+    help="The zip to write (result.txt at its root)  [default: next to --pred, with .zip].",
 )
 @click.option(
     "--format",
@@ -50,23 +54,43 @@ def submit():
 @click.option("--frames", type=int, default=None, help=_FRAMES_HELP)
 @click.option("--test-list", type=click.Path(path_type=Path), default=None, help=_LIST_HELP)
 @click.option("--bbox-file", type=click.Path(path_type=Path), default=None, help=_BBOX_HELP)
-def hands2017(pred, out, fmt, frames, test_list, bbox_file):
-    """Write the HANDS2017 frame-task Codalab zip from predictions.
+@click.option("--store", type=click.Path(path_type=Path), default=None, help=_STORE_HELP)
+def hands2017(pred, out, fmt, frames, test_list, bbox_file, store):
+    """Write the HANDS2017 frame-task Codalab zip from predictions, then check it.
 
     One line per test frame in index order: frame\\images\\image_D%08d.png, a TAB, then
     the 21 joints' x y z in mm (camera coordinates, y down, BigHand order), TAB-separated.
     Refuses predictions that miss or repeat frames, hold NaN/inf or have the wrong joint count.
-    """
-    from handbench.submission.hands2017 import check_submission, write_submission_from_file
+    Predictions that `handbench predict` made for a store are checked against that store's
+    frames; otherwise against the official test set (or --frames/--test-list/--bbox-file).
 
-    written = write_submission_from_file(
-        pred, out, fmt=fmt, frames=frames, test_list=test_list, bbox_file=bbox_file
+    \b
+    Examples:
+      handbench submit hands2017
+      handbench submit hands2017 --pred preds.txt --out submission.zip
+    """
+    from handbench.submission.hands2017 import (
+        check_submission,
+        find_test_predictions,
+        predicted_store,
+        write_submission_from_file,
     )
+
+    pred = find_test_predictions() if pred is None else pred
+    if out is None:
+        out = pred.with_suffix(".zip")
+        if out == pred:
+            raise HandbenchError(f"--pred {pred} is a zip already: name the new one with --out")
+    if store is None and frames is None and test_list is None and bbox_file is None:
+        store = predicted_store(pred)
+    expected = {"frames": frames, "test_list": test_list, "bbox_file": bbox_file, "store": store}
+    written = write_submission_from_file(pred, out, fmt=fmt, **expected)
     # Read back what was written, as `handbench submit check` would.
-    report = check_submission(out, frames=frames, test_list=test_list, bbox_file=bbox_file)
+    report = check_submission(out, **expected)
+    against = f" (frames of {store})" if store is not None else ""
     click.echo(
         f"wrote {written.path}: {written.frames} frames x 21 joints "
-        f"(result.txt {_size(written.result_bytes)}); {report.summary}"
+        f"(result.txt {_size(written.result_bytes)}); {report.summary}{against}"
     )
 
 
@@ -75,12 +99,13 @@ def hands2017(pred, out, fmt, frames, test_list, bbox_file):
 @click.option("--frames", type=int, default=None, help=_FRAMES_HELP)
 @click.option("--test-list", type=click.Path(path_type=Path), default=None, help=_LIST_HELP)
 @click.option("--bbox-file", type=click.Path(path_type=Path), default=None, help=_BBOX_HELP)
+@click.option("--store", type=click.Path(path_type=Path), default=None, help=_STORE_HELP)
 @click.option(
     "--strict",
     is_flag=True,
     help="Treat departures from handbench's (UNCONFIRMED) conventions as errors.",
 )
-def check(file, frames, test_list, bbox_file, strict):
+def check(file, frames, test_list, bbox_file, store, strict):
     """Validate a HANDS2017 submission zip (any writer's).
 
     Exit 0 with a one-line summary when valid (warnings on stderr for conventions other writers
@@ -90,7 +115,7 @@ def check(file, frames, test_list, bbox_file, strict):
     from handbench.submission.hands2017 import check_submission
 
     report = check_submission(
-        file, frames=frames, test_list=test_list, bbox_file=bbox_file, strict=strict
+        file, frames=frames, test_list=test_list, bbox_file=bbox_file, store=store, strict=strict
     )
     for warning in report.warnings:
         click.echo(f"warning: {warning}", err=True)

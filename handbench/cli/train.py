@@ -361,8 +361,8 @@ def check_layouts(model_layout: str | None, store) -> str:
 @click.option(
     "--out",
     type=click.Path(dir_okay=False, path_type=Path),
-    required=True,
-    help="Prediction file to write.",
+    help="Prediction file to write  [default: $HANDBENCH_HOME/predictions/MODEL/STORE.txt, "
+    "MODEL the model folder's name, STORE the store's without .zarr].",
 )
 @click.option(
     "--format",
@@ -426,9 +426,14 @@ def predict(model_dir, data_path, out, fmt, points, batch_size, seed, threads, q
             err=True,
         )
     from handbench.evaluation.formats import write_community, write_predictions
+    from handbench.paths import default_predictions
 
+    if out is None:
+        out = default_predictions(model_dir, data_path)
     if fmt == "xyz":
-        write_predictions(out, store.frame_ids, joints_mm, dataset=store.dataset, layout=layout)
+        write_predictions(
+            out, store.frame_ids, joints_mm, dataset=store.dataset, layout=layout, store=data_path
+        )
     else:
         write_community(out, joints_mm, dataset=store.dataset, layout=layout)
     click.echo(f"wrote {len(joints_mm)} frames ({layout}, {fmt}) -> {out}")

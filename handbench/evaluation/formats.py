@@ -49,6 +49,7 @@ from __future__ import annotations
 import contextlib
 import io
 import re
+import urllib.parse
 import warnings
 import zipfile
 from dataclasses import dataclass, field
@@ -525,6 +526,16 @@ def _read_handbench(path, data: bytes, dataset) -> JointsFile:
     return JointsFile(str(path), "handbench", joints, id_array(table.names), table.lines, meta)
 
 
+def read_header(path, data: bytes | None = None) -> dict:
+    """The header fields of a handbench prediction file (``dataset``, ``layout``, ...)."""
+    return _parse_header(path, read_bytes(path) if data is None else data)[0]
+
+
+def header_store(meta: dict) -> Path | None:
+    """The prepared store a handbench prediction file was made for (its ``store=``), or None."""
+    return Path(urllib.parse.unquote(meta["store"])) if meta.get("store") else None
+
+
 def _parse_header(path, data: bytes) -> tuple[dict, int, int]:
     end = data.find(b"\n")
     end = len(data) if end == -1 else end + 1
@@ -796,7 +807,7 @@ def infer_layout(dataset: str, num_joints: int, source="") -> str:
 # --------------------------------------------------------------------------------------------
 # Writing files
 # --------------------------------------------------------------------------------------------
-def write_predictions(path, frame_ids, joints_mm, *, dataset: str, layout: str) -> None:
+def write_predictions(path, frame_ids, joints_mm, *, dataset: str, layout: str, store=None) -> None:
     """Write a handbench prediction file atomically.
 
     Args:
@@ -806,6 +817,9 @@ def write_predictions(path, frame_ids, joints_mm, *, dataset: str, layout: str) 
         joints_mm: (F, J, 3) canonical camera mm (x right, y down, z forward), finite.
         dataset: the dataset name (``nyu`` ...).
         layout: the joint layout name of ``joints_mm`` (``nyu36`` ...); J must match it.
+        store: the prepared store predicted, recorded in the header as ``store=`` (absolute,
+            percent-encoded; :func:`header_store` reads it back), so that ``handbench submit``
+            takes the expected frames from it.
     """
     check_dataset(dataset)
     lay = get_layout(layout)
@@ -837,8 +851,11 @@ def write_predictions(path, frame_ids, joints_mm, *, dataset: str, layout: str) 
     _check_finite(joints_mm, frame_ids)
     header = (
         f"{HANDBENCH_MAGIC} {HANDBENCH_VERSION} dataset={dataset} layout={layout} units=mm "
-        f"frame={HANDBENCH_FRAME} joints={lay.num_joints} frames={len(frame_ids)}\n"
+        f"frame={HANDBENCH_FRAME} joints={lay.num_joints} frames={len(frame_ids)}"
     )
+    if store is not None:
+        header += f" store={urllib.parse.quote(str(Path(store).expanduser().resolve()))}"
+    header += "\n"
     body = format_rows(
         joints_mm.reshape(len(frame_ids), -1),
         HANDBENCH_DECIMALS,

@@ -18,10 +18,15 @@ from handbench.core.joints import DATASET_EVAL_LAYOUT, convert_joints, get_layou
 from handbench.errors import HandbenchError
 from handbench.evaluation import metrics
 from handbench.evaluation.formats import (
+    NYU_TEST_FRAMES,
     GroundTruth,
     align_to_ground_truth,
+    dataset_joint_counts,
+    detect_format,
     infer_layout,
     load_ground_truth,
+    read_bytes,
+    read_header,
     read_joints,
     read_subjects,
 )
@@ -137,6 +142,8 @@ def evaluate_files(
     if labels is not None and len(labels) and len(labels) != len(preds):
         raise HandbenchError(f"{len(labels)} --label for {len(preds)} --pred; give one per --pred")
     labels = list(labels) if labels else [Path(p).stem for p in preds]
+    if dataset is None and not _names_dataset(gt):
+        dataset = _infer_from(preds[0], gt)
     truth = load_ground_truth(gt, dataset=dataset, fmt=gt_format, test_list=test_list)
     dataset = truth.dataset
     eval_layout = get_layout(DATASET_EVAL_LAYOUT[dataset])
@@ -170,6 +177,61 @@ def evaluate_files(
         )
         results.append(result)
     return results
+
+
+def _names_dataset(gt) -> bool:
+    """Whether the ground truth ``gt`` says its dataset itself (a store, a store-like object,
+    a handbench or HANDS2017 file)."""
+    if gt is None:
+        return False
+    if not isinstance(gt, (str, Path)) or Path(gt).is_dir() or Path(gt).suffix == ".zarr":
+        return True
+    return detect_format(gt) in ("handbench", "hands2017")
+
+
+def _infer_from(pred, gt) -> str:
+    # The prediction's header (or the ground-truth file's frame count) names the dataset.
+    try:
+        return infer_dataset(pred)
+    except HandbenchError:
+        if gt is None:
+            raise
+    return infer_dataset(gt)
+
+
+def infer_dataset(path) -> str:
+    """The dataset a prediction or ground-truth file is for, when the file determines it.
+
+    A handbench file names it in its header (``dataset=...``); a submission zip and HANDS2017
+    result lines (``frame\\images\\image_D%08d.png ...``) are HANDS2017's; a community file of
+    number-only lines with NYU's 8,252 test frames of 14 (or 36) joints is NYU's test set.
+
+    Raises:
+        HandbenchError: the file does not determine it; the message lists the datasets whose
+            joint count fits and says to pass ``--dataset``.
+    """
+    data = read_bytes(path)
+    fmt = detect_format(path, data)
+    if fmt == "handbench":
+        return read_header(path, data)["dataset"]
+    if fmt in ("zip", "hands2017"):
+        return "hands2017"
+    if fmt == "npy":
+        raise HandbenchError(
+            f"{path}: a .npy array does not say its dataset; pass --dataset NAME "
+            "(or --gt STORE_OR_FILE)"
+        )
+    lines = [line for line in data.splitlines() if line.strip() and not line.startswith(b"#")]
+    joints, rest = divmod(len(lines[0].split()), 3)
+    if not rest and len(lines) == NYU_TEST_FRAMES and joints in dataset_joint_counts("nyu"):
+        return "nyu"
+    fits = [d for d in sorted(DATASET_EVAL_LAYOUT) if joints in dataset_joint_counts(d)]
+    what = f"{len(lines)} lines of {len(lines[0].split())} numbers, no header"
+    could = f"it could be {' or '.join(fits)}" if fits and not rest else "no dataset fits"
+    raise HandbenchError(
+        f"{path}: cannot tell which dataset it is for ({what}; {could}): "
+        "pass --dataset NAME (or --gt STORE_OR_FILE)"
+    )
 
 
 def _to_layout(joints_mm: np.ndarray, src: str, dst: str) -> np.ndarray:

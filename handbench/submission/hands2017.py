@@ -80,19 +80,31 @@ def frame_index(frame_id: str) -> int | None:
     return int(match.group(1)) if match else None
 
 
-def expected_frames(*, frames: int | None = None, test_list=None, bbox_file=None) -> np.ndarray:
+def expected_frames(
+    *, frames: int | None = None, test_list=None, bbox_file=None, store=None
+) -> np.ndarray:
     """The 1-based test frame indices a submission must hold, in order.
 
     Args:
         frames: the official ``1..frames`` (default :data:`TEST_FRAMES`).
         test_list: a file of frame ids/names, one per line.
         bbox_file: the raw test set's ``frame/BoundingBox.txt`` (``image_D%08d.png x y w h``).
+        store: a prepared HANDS2017 test store: its frames (it keeps a row for every test
+            frame, skipped ones included).
 
     Only one source may be given.
     """
-    given = [x is not None for x in (frames, test_list, bbox_file)]
+    given = [x is not None for x in (frames, test_list, bbox_file, store)]
     if sum(given) > 1:
-        raise HandbenchError("give only one of --frames, --test-list and --bbox-file")
+        raise HandbenchError("give only one of --frames, --test-list, --bbox-file and --store")
+    if store is not None:
+        from handbench.storage import open_prepared
+
+        test_store = open_prepared(store)
+        if test_store.dataset != "hands2017":
+            raise HandbenchError(f"{store} is a {test_store.dataset} store, not a HANDS2017 one")
+        ids = [str(f) for f in test_store.frame_ids]
+        return _indices(ids, np.arange(1, len(ids) + 1), store)
     if bbox_file is not None:
         # image_D00000001.png 285 150 104 110
         table = parse_table(
@@ -153,7 +165,15 @@ class Written:
 
 
 def write_submission(
-    out, frame_ids, joints_mm, *, frames=None, test_list=None, bbox_file=None, source="predictions"
+    out,
+    frame_ids,
+    joints_mm,
+    *,
+    frames=None,
+    test_list=None,
+    bbox_file=None,
+    store=None,
+    source="predictions",
 ) -> Written:
     """Write the Codalab zip (atomically) from predictions.
 
@@ -163,14 +183,14 @@ def write_submission(
             bare names and backslashes accepted), or None when ``joints_mm`` is in test-set
             order.
         joints_mm: (F, 21, 3) camera mm (y down), BigHand joint order.
-        frames, test_list, bbox_file: the expected frame set (:func:`expected_frames`).
+        frames, test_list, bbox_file, store: the expected frame set (:func:`expected_frames`).
         source: what the predictions are, for messages (the file they came from).
 
     Raises:
         HandbenchError: predictions that miss, repeat or add frames, hold non-finite values or
             have the wrong joint count; nothing is written then.
     """
-    expected = expected_frames(frames=frames, test_list=test_list, bbox_file=bbox_file)
+    expected = expected_frames(frames=frames, test_list=test_list, bbox_file=bbox_file, store=store)
     joints_mm = np.asarray(joints_mm, dtype=np.float64)
     if joints_mm.ndim != 3 or joints_mm.shape[2] != 3 or joints_mm.shape[1] != NUM_JOINTS:
         joints = joints_mm.shape[1] if joints_mm.ndim == 3 else "?"
@@ -259,7 +279,7 @@ def _order_by_index(frame_ids, joints_mm, expected, source) -> np.ndarray:
 
 
 def write_submission_from_file(
-    pred, out, *, fmt: str = "auto", frames=None, test_list=None, bbox_file=None
+    pred, out, *, fmt: str = "auto", frames=None, test_list=None, bbox_file=None, store=None
 ) -> Written:
     """Read predictions (handbench file, result.txt lines, ``.npy`` in index order, a zip)
     and write the submission; see :func:`write_submission`."""
@@ -276,8 +296,51 @@ def write_submission_from_file(
         frames=frames,
         test_list=test_list,
         bbox_file=bbox_file,
+        store=store,
         source=str(pred),
     )
+
+
+def find_test_predictions() -> Path:
+    """The predictions ``handbench predict`` wrote for the default HANDS2017 test store
+    (``$HANDBENCH_HOME/predictions/<model>/hands2017-test.txt``): the one such file.
+
+    Raises:
+        HandbenchError: none (say how to make them), or several (list them, ask for --pred).
+    """
+    from handbench.paths import default_predictions, default_store, predictions_dir
+
+    name = default_predictions("MODEL", default_store("hands2017", "test")).name
+    found = sorted(predictions_dir().glob(f"*/{name}"))
+    if not found:
+        raise HandbenchError(
+            f"no --pred given and no predictions {predictions_dir()}/*/{name}: run "
+            "`handbench predict --model MODEL_DIR --data "
+            f"{default_store('hands2017', 'test')}` first, or pass --pred FILE"
+        )
+    if len(found) > 1:
+        listed = ", ".join(str(p) for p in found)
+        raise HandbenchError(
+            f"no --pred given and {len(found)} models predicted the test store ({listed}): "
+            "choose one with --pred FILE"
+        )
+    return found[0]
+
+
+def predicted_store(pred) -> Path | None:
+    """The prepared store a handbench prediction file was made for (its header's ``store=``),
+    or None for other files and files that do not name one."""
+    from handbench.evaluation.formats import detect_format, header_store, read_header
+
+    if detect_format(pred) != "handbench":
+        return None
+    store = header_store(read_header(pred))
+    if store is not None and not store.exists():
+        raise HandbenchError(
+            f"{pred} was predicted for the store {store}, which is gone: pass the expected "
+            "frames with --store, --bbox-file, --test-list or --frames"
+        )
+    return store
 
 
 # --------------------------------------------------------------------------------------------
@@ -302,13 +365,13 @@ class CheckReport:
 
 
 def check_submission(
-    path, *, frames=None, test_list=None, bbox_file=None, strict: bool = False
+    path, *, frames=None, test_list=None, bbox_file=None, store=None, strict: bool = False
 ) -> CheckReport:
     """Validate a HANDS2017 submission zip (ours or another writer's).
 
     Args:
         path: the zip.
-        frames, test_list, bbox_file: the expected frame set (:func:`expected_frames`).
+        frames, test_list, bbox_file, store: the expected frame set (:func:`expected_frames`).
         strict: turn departures from our UNCONFIRMED conventions into errors.
 
     Returns:
@@ -318,7 +381,7 @@ def check_submission(
         InputFormatError: the first definite problem, naming the file, line and what was
             expected.
     """
-    expected = expected_frames(frames=frames, test_list=test_list, bbox_file=bbox_file)
+    expected = expected_frames(frames=frames, test_list=test_list, bbox_file=bbox_file, store=store)
     data = read_zip_member(path, RESULT_NAME)
     where = f"{path}/{RESULT_NAME}"
     report = CheckReport(str(path), 0)
