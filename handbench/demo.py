@@ -245,10 +245,10 @@ def run_demo(
     from handbench.benchmark import (
         PREDICTIONS_FILE,
         StageState,
+        _hash,
         compare,
         ensure_stores,
         ensure_synth,
-        _hash,
         run_benchmark,
     )
 

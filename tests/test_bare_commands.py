@@ -66,9 +66,10 @@ def test_submit_bare_finds_the_predictions_and_checks_against_the_store(home, ca
     assert f"frames of {home / 'prepared' / 'hands2017-test.zarr'}" in out
     # The same expected frames for `submit check`, from the store.
     store = home / "prepared" / "hands2017-test.zarr"
-    assert "valid HANDS2017 frame-task submission: 6 frames" in run(
-        "submit", "check", zip_path, "--store", store
-    ).output
+    assert (
+        "valid HANDS2017 frame-task submission: 6 frames"
+        in run("submit", "check", zip_path, "--store", store).output
+    )
     # Without them, the official 295,510 frames are expected.
     assert "295504 of the 295510 test frames are missing" in error_of(
         ["submit", "check", zip_path], capsys
@@ -96,10 +97,8 @@ def test_submit_bare_without_predictions(tmp_path, monkeypatch, capsys):
 
 @pytest.mark.skipif(not NYU.exists(), reason="the published NYU files are absent")
 def test_an_nyu_community_file_needs_no_dataset():
-    doc = json.loads(
-        run("evaluate", "--pred", NYU / "CVPR18_NYU_V2V_PoseNet.txt", "--gt",
-            NYU / "nyu_test_groundtruth_label.txt", "--json").output  # fmt: skip
-    )
+    pred, gt = NYU / "CVPR18_NYU_V2V_PoseNet.txt", NYU / "nyu_test_groundtruth_label.txt"
+    doc = json.loads(run("evaluate", "--pred", pred, "--gt", gt, "--json").output)
     assert doc["dataset"] == "nyu" and round(doc["mean_error_mm"], 3) == 8.419
 
 

@@ -43,6 +43,7 @@ class Centroid(Estimator):
     def fit(self, train, val=None):
         check_pointset(train)
         self.mean_ = np.asarray(train.joints).mean(axis=0).astype(np.float32)
+        self.layout_ = pointset_layout(train)
         return self
 
     def predict(self, points):
@@ -52,10 +53,11 @@ class Centroid(Estimator):
         return (self.mean_[None] + centroid).astype(np.float32)
 
     def _state(self):
-        return {"mean": self.mean_.tolist()}
+        return {"mean": self.mean_.tolist(), "layout": self.layout_}
 
     def _set_state(self, state):
         self.mean_ = np.asarray(state["mean"], np.float32)
+        self.layout_ = state["layout"]
 
 
 @pytest.fixture(scope="module")
@@ -239,7 +241,7 @@ def test_listing_and_counting_import_no_torch():
 # --- the conformance check ------------------------------------------------------------------------
 def test_check_estimator_passes_a_correct_third_party_estimator():
     passed = check_estimator(Centroid())
-    assert "check_save_load" in passed and "check_determinism" in passed and len(passed) == 9
+    assert "check_save_load" in passed and "check_determinism" in passed and len(passed) == 10
     names = [name for name, _ in estimator_checks(Centroid())]
     assert names == passed
 
@@ -275,6 +277,19 @@ class ForgetsOnSave(Centroid):
         self.mean_ = np.zeros_like(np.asarray(state["mean"], np.float32))
 
 
+class NoLayout(Centroid):
+    def fit(self, train, val=None):
+        super().fit(train)
+        self.layout_ = None
+        return self
+
+
+class LosesLayout(Centroid):
+    def _set_state(self, state):
+        super()._set_state(state)
+        self.layout_ = None
+
+
 class ReturnsNone(Centroid):
     def fit(self, train, val=None):
         super().fit(train)
@@ -294,6 +309,8 @@ class NoDefault(Centroid):
         (Noisy(), "check_determinism"),
         (ForgetsOnSave(), "check_save_load: the loaded estimator predicts differently"),
         (ReturnsNone(), "check_fit_returns_self: fit.. returned None"),
+        (NoLayout(), "check_records_layout: fit.. on data of layout 'bighand21' left layout_"),
+        (LosesLayout(), "check_records_layout: layout_ is lost by save / load"),
     ],
 )
 def test_check_estimator_names_what_is_broken(est, match):

@@ -541,14 +541,15 @@ class _IndexedArray:
         return out if dtype is None else out.astype(dtype)
 
 
-def training_view(data, *, joints: str = "all"):
+def training_view(data, *, joints: str = "eval"):
     """The PointSet to train on from a store (or any PointSet).
 
     Args:
         data: a PreparedStore or PointSet.
-        joints: ``"all"`` keeps the stored layout; ``"eval"`` converts to the dataset's
-            evaluation layout (NYU: its 14 of 36 joints, as the paper trains); or a layout
-            name.
+        joints: ``"eval"`` (the default, as ``handbench train --joints`` and
+            :class:`handbench.torch.StoreDataset`) converts to the dataset's evaluation layout
+            (NYU: its 14 of 36 joints, as the paper trains); ``"all"`` keeps the stored layout;
+            or a layout name.
 
     Returns:
         ``data`` itself, or a view with only the prepared (``valid``) frames and/or the

@@ -145,38 +145,94 @@ def evaluate_files(
     if dataset is None and not _names_dataset(gt):
         dataset = _infer_from(preds[0], gt)
     truth = load_ground_truth(gt, dataset=dataset, fmt=gt_format, test_list=test_list)
-    dataset = truth.dataset
-    eval_layout = get_layout(DATASET_EVAL_LAYOUT[dataset])
-    gt_joints = _to_layout(truth.joints_mm, truth.layout, eval_layout.name)
-    subjects, seen = _subjects(truth, subjects_file, seen_subjects)
-    subset = _joint_subset(eval_layout, joints)
+    scorer = _Scorer(truth, subjects_file, seen_subjects, joints)
     results = []
     for path, label in zip(preds, labels, strict=True):
-        pred = read_joints(path, fmt=fmt, dataset=dataset)
+        pred = read_joints(path, fmt=fmt, dataset=truth.dataset)
+        results.append(scorer.score(pred, label, path, test_list))
+    return results
+
+
+def evaluate_predictions(
+    gt,
+    frame_ids,
+    joints_mm,
+    *,
+    layout: str,
+    label: str = "predictions",
+    subjects_file=None,
+    seen_subjects: Sequence[str] | None = None,
+    joints: Sequence[str] | None = None,
+) -> dict:
+    """Score in-memory predictions exactly as :func:`evaluate_files` scores a file of them.
+
+    Args:
+        gt: a prepared store (path or opened) or ground-truth file, as for
+            :func:`evaluate_files` (its dataset is the store's / file's).
+        frame_ids: (F,) frame ids of the predictions (joined to the ground truth by id).
+        joints_mm: (F, J, 3) canonical camera mm in joint layout ``layout``.
+        layout: the joint layout name of ``joints_mm`` (converted to the evaluation layout).
+        label, subjects_file, seen_subjects, joints: as for :func:`evaluate_files`.
+
+    Returns:
+        The :func:`evaluate_files` dict (the JSON of ``handbench evaluate``), with
+        ``"pred": None`` and ``"format": "arrays"``.
+    """
+    from handbench.evaluation.formats import JointsFile, id_array
+
+    truth = load_ground_truth(gt)
+    ids = id_array([str(f) for f in np.asarray(frame_ids, dtype=object).reshape(-1)])
+    joints_mm = np.asarray(joints_mm, dtype=np.float64)
+    if joints_mm.ndim != 3 or len(joints_mm) != len(ids):
+        raise HandbenchError(
+            f"joints_mm has shape {joints_mm.shape}; expected ({len(ids)}, J, 3) for "
+            f"{len(ids)} frame ids"
+        )
+    expected = get_layout(layout).num_joints
+    if joints_mm.shape[1] != expected:
+        raise HandbenchError(
+            f"joints_mm has {joints_mm.shape[1]} joints; layout {layout} has {expected}"
+        )
+    pred = JointsFile(label, "arrays", joints_mm, ids, None, {"layout": layout})
+    return _Scorer(truth, subjects_file, seen_subjects, joints).score(pred, label, None, None)
+
+
+class _Scorer:
+    """The ground truth in its evaluation layout, its subjects and joint subset, for scoring
+    one prediction after another against it."""
+
+    def __init__(self, truth: GroundTruth, subjects_file, seen_subjects, joints):
+        self.truth = truth
+        self.eval_layout = get_layout(DATASET_EVAL_LAYOUT[truth.dataset])
+        self.gt_joints = _to_layout(truth.joints_mm, truth.layout, self.eval_layout.name)
+        self.subjects, self.seen = _subjects(truth, subjects_file, seen_subjects)
+        self.subset = _joint_subset(self.eval_layout, joints)
+
+    def score(self, pred, label: str, path, test_list) -> dict:
+        truth, dataset = self.truth, self.truth.dataset
         aligned, info = align_to_ground_truth(truth, pred, test_list=test_list)
-        layout = pred.meta.get("layout") or infer_layout(dataset, aligned.shape[1], path)
-        aligned = _to_layout(aligned, layout, eval_layout.name)
+        layout = pred.meta.get("layout") or infer_layout(dataset, aligned.shape[1], pred.path)
+        aligned = _to_layout(aligned, layout, self.eval_layout.name)
         result = {
             "label": label,
             "pred": path,
             "gt": truth.source,
             "dataset": dataset,
-            "layout": eval_layout.name,
+            "layout": self.eval_layout.name,
             "format": pred.fmt,
             **info,
         }
         result.update(
             evaluate_arrays(
-                gt_joints,
+                self.gt_joints,
                 aligned,
-                subjects=subjects,
-                joint_subset=subset,
-                seen_subjects=seen,
-                joint_names=eval_layout.joints,
+                subjects=self.subjects,
+                joint_subset=self.subset,
+                seen_subjects=self.seen,
+                joint_names=self.eval_layout.joints,
             )
         )
-        results.append(result)
-    return results
+        return result
 
 
 def _names_dataset(gt) -> bool:

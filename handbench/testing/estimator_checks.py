@@ -224,6 +224,29 @@ def check_save_load(ctx: _Context) -> None:
             _fail("check_save_load", f"the loaded estimator predicts differently (N={n})")
 
 
+def check_records_layout(ctx: _Context) -> None:
+    """fit records the PointSet's joint layout as ``layout_`` and save / load keeps it
+    (``handbench predict`` writes it into the prediction file and checks it against the store)."""
+    expected = getattr(ctx.data, "layout", None)
+    if not expected:
+        return
+    fitted = ctx.fitted(0)
+    if getattr(fitted, "layout_", None) != expected:
+        _fail(
+            "check_records_layout",
+            f"fit() on data of layout {expected!r} left layout_ = "
+            f"{getattr(fitted, 'layout_', None)!r}; set self.layout_ = pointset_layout(train)",
+        )
+    with tempfile.TemporaryDirectory() as tmp:
+        loaded = type(fitted).load(fitted.save(Path(tmp) / "model"))
+    if getattr(loaded, "layout_", None) != expected:
+        _fail(
+            "check_records_layout",
+            "layout_ is lost by save / load: return it from _state() and restore it in "
+            "_set_state()",
+        )
+
+
 _CHECKS: tuple[Callable[[_Context], None], ...] = (
     check_defaults,
     check_get_params_clone,
@@ -234,6 +257,7 @@ _CHECKS: tuple[Callable[[_Context], None], ...] = (
     check_predict_input_validation,
     check_determinism,
     check_save_load,
+    check_records_layout,
 )
 
 
