@@ -11,6 +11,8 @@
    training's own per-frame function), on one thread, timed over ``--epochs`` epochs (the first
    one reads the files, later ones hit the page cache), with the time split into reading,
    point sampling and augmentation.
+   Then the same through ``handbench.torch.StoreDataset`` and a ``DataLoader`` with 0 and 2
+   workers (:func:`time_torch_loader`).
 3. Consumer: one training step of the ``paper`` preset (forward, loss, backward, Adam) at batch
    32, N = 512 on this CPU, under the training loop's settings (deterministic algorithms,
    ``--threads`` intra-op threads), best of a few steps after a warm-up.
@@ -147,6 +149,51 @@ def time_loader(store_path: Path, epochs: int, seed: int = 0, uniform: bool = Fa
     return out
 
 
+def time_torch_loader(store_path: Path, workers: int, epochs: int, sampler: str) -> list[dict]:
+    """One record per epoch of ``handbench.torch.StoreDataset`` through a ``DataLoader``:
+    batches of 32, N = 512, the paper's augmentation, ``sampler`` ``"chunk"``
+    (:class:`handbench.torch.ChunkShuffleSampler`) or ``"uniform"`` (``shuffle=True``), with
+    ``workers`` persistent worker processes (their start-up counts in epoch 0)."""
+    import torch
+
+    from handbench.torch import ChunkShuffleSampler, StoreDataset
+
+    torch.set_num_threads(1)
+    data = StoreDataset(store_path, num_points=POINTS, augment=True)
+    chunk = ChunkShuffleSampler(data) if sampler == "chunk" else None
+    loader = torch.utils.data.DataLoader(
+        data,
+        batch_size=BATCH,
+        sampler=chunk,
+        shuffle=chunk is None,
+        num_workers=workers,
+        persistent_workers=workers > 0,
+    )
+    out = []
+    for epoch in range(epochs):
+        if chunk is not None:
+            chunk.set_epoch(epoch)
+        c0, t0 = time.process_time(), time.perf_counter()
+        frames = 0
+        for batch in loader:
+            assert batch["points"].shape[1:] == (POINTS, 3)
+            frames += len(batch["points"])
+        seconds = time.perf_counter() - t0
+        out.append(
+            {
+                "sampler": sampler,
+                "workers": workers,
+                "epoch": epoch,
+                "frames": frames,
+                "seconds": seconds,
+                "frames_per_s": frames / seconds,
+                "main_cpu_s": time.process_time() - c0,
+            }
+        )
+    del loader
+    return out
+
+
 def time_training_step(threads: int, steps: int, preset: str = "paper") -> dict:
     import torch
 
@@ -249,6 +296,15 @@ def main() -> None:
                 f"{1e6 * e['augment_s'] / e['frames']:.0f} us, other "
                 f"{1e6 * other / e['frames']:.0f} us{tag}"
             )
+        torch_epochs = []
+        for workers in (0, 2):
+            torch_epochs += time_torch_loader(store, workers, args.epochs, "chunk")
+        torch_epochs += time_torch_loader(store, 0, 1, "uniform")
+        for e in torch_epochs:
+            print(
+                f"handbench.torch {e['sampler']} sampler, {e['workers']} workers, epoch "
+                f"{e['epoch']}: {e['frames_per_s']:8,.0f} frames/s"
+            )
     finally:
         shutil.rmtree(work, ignore_errors=True)
     train = time_training_step(args.threads, args.steps)
@@ -310,6 +366,13 @@ def main() -> None:
                 f"later epochs read from the page cache. Loader / training: "
                 f"{ratio:,.0f}x warm, {cold_fps / train['frames_per_s']:,.0f}x cold (target "
                 f">= {TARGET_RATIO:.0f}x).",
+                "",
+                f"`handbench.torch` (docs/torch.md): `StoreDataset(store, num_points={POINTS}, "
+                f"augment=True)` through `torch.utils.data.DataLoader(batch_size={BATCH})` on "
+                "the same store, one torch thread, with `ChunkShuffleSampler` and 0 or 2 "
+                "persistent worker processes (their start-up is in epoch 0; each worker "
+                "reads the chunks of its own batches), then `shuffle=True` (a uniform order: "
+                "one chunk read per frame) for comparison.",
             ],
             "tables": [
                 {
@@ -338,6 +401,19 @@ def main() -> None:
                             / e["frames"],
                         ]
                         for e in epochs + before
+                    ],
+                },
+                {
+                    "title": "handbench.torch: StoreDataset through a DataLoader, per epoch",
+                    "columns": ["sampler", "workers", "epoch", "frames/s"],
+                    "rows": [
+                        [
+                            "ChunkShuffleSampler" if e["sampler"] == "chunk" else "shuffle=True",
+                            e["workers"],
+                            e["epoch"],
+                            e["frames_per_s"],
+                        ]
+                        for e in torch_epochs
                     ],
                 },
             ],

@@ -1000,7 +1000,10 @@ def _mm(value) -> str:
 
 
 def _frac(value) -> str:
-    return "-" if value is None else f"{100 * value:.1f} %"
+    """A success rate in a table cell, in % (the column header says so)."""
+    from handbench.evaluation.tables import percent
+
+    return percent(value)
 
 
 def _ms(timing: dict | None, n: int) -> str:
@@ -1032,8 +1035,10 @@ def compare(reports, *, points: int | None = None) -> str:
 
     Returns:
         A markdown table: method, estimator, parameters, mean error, seen / unseen (when known),
-        frames within 20 and 40 mm (max-frame), ms/frame, training time; then the test set.
+        frames within 20 and 40 mm (max-frame, %), ms/frame, training time; then the test set.
     """
+    from handbench.evaluation.tables import render_table
+
     items = [_as_report(r) for r in reports]
     if not items:
         raise HandbenchError("compare needs at least one report")
@@ -1041,7 +1046,7 @@ def compare(reports, *, points: int | None = None) -> str:
     header = ["method", "estimator", "parameters", "mean (mm)"]
     if has_groups:
         header += ["seen (mm)", "unseen (mm)"]
-    header += [f"<= {t} mm" for t in WITHIN_MM]
+    header += [f"<= {t} mm (%)" for t in WITHIN_MM]
     header += ["ms/frame", "train (s)"]
     rows = []
     for r in items:
@@ -1059,20 +1064,19 @@ def compare(reports, *, points: int | None = None) -> str:
         row += [_frac(s["within_mm"].get(str(t))) for t in WITHIN_MM]
         row += [f"{_ms(timing, n)} @ {n}", _seconds(timing)]
         rows.append(row)
-    lines = ["| " + " | ".join(header) + " |", "|" + "|".join("---" for _ in header) + "|"]
-    lines += ["| " + " | ".join(row) + " |" for row in rows]
+    lines = [render_table(header, rows, style="markdown"), ""]
     tests = {
         (r["test_store"]["dataset"], r["test_store"]["split"], r["test_store"]["frames"])
         for r in items
     }
     where = "; ".join(f"{d} {s} ({f} frames)" for d, s, f in sorted(tests))
-    lines.append("")
-    lines.append(
-        f"Test set: {where}. <= t mm: frames whose worst joint is within t mm (max-frame)."
-    )
+    notes = [
+        f"Test set: {where}. <= t mm (%): frames whose worst joint is within t mm (max-frame), "
+        "in %."
+    ]
     if len(tests) > 1:
-        lines.append("Warning: the reports were made on different test stores.")
-    return "\n".join(lines) + "\n"
+        notes.append("Warning: the reports were made on different test stores.")
+    return "\n".join(lines + notes) + "\n"
 
 
 def _count(n) -> str:
@@ -1110,7 +1114,10 @@ def render_markdown(report: dict, timing: dict | None = None) -> str:
         "",
     ]
     if ev.get("per_subject") or ev.get("seen_unseen"):
-        lines += ["| group | frames | mean (mm) | <= 20 mm | <= 40 mm |", "|---|---|---|---|---|"]
+        lines += [
+            "| group | frames | mean (mm) | <= 20 mm (%) | <= 40 mm (%) |",
+            "|---|---|---|---|---|",
+        ]
         for group, g in (ev.get("seen_unseen") or {}).items():
             lines.append(_group_row(group, g))
         for subject, g in (ev.get("per_subject") or {}).items():
@@ -1121,7 +1128,7 @@ def render_markdown(report: dict, timing: dict | None = None) -> str:
         lines.append("")
     if len(report["by_points"]) > 1:
         lines += ["### Test-time points (one trained model)", ""]
-        lines += ["| N | mean (mm) | <= 20 mm | <= 40 mm |", "|---|---|---|---|"]
+        lines += ["| N | mean (mm) | <= 20 mm (%) | <= 40 mm (%) |", "|---|---|---|---|"]
         for n, g in report["by_points"].items():
             lines.append(
                 f"| {n} | {_mm(g['mean_error_mm'])} | {_frac(g['within_mm'].get('20'))} | "
@@ -1206,7 +1213,7 @@ def summary_line(result: BenchmarkResult) -> str:
             f" (seen {_mm(s.get('seen_mean_error_mm'))}, unseen "
             f"{_mm(s.get('unseen_mean_error_mm'))})"
         )
-    text += f", {_frac(s['within_mm'].get('20'))} of frames within 20 mm"
+    text += f", {_frac(s['within_mm'].get('20'))} % of frames within 20 mm"
     n = result.report["points"]
     return text + f", {_ms(result.timing, n)} ms/frame at {n} points"
 

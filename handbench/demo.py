@@ -225,6 +225,7 @@ def run_demo(
     progress: bool = True,
     echo: Callable[[str], None] | None = None,
     overwrite: bool = False,
+    table: str = "text",
 ) -> DemoResult:
     """Run the demo into the folder ``out`` (see the module notes).
 
@@ -238,6 +239,7 @@ def run_demo(
         echo: where stage headers go (default: stderr).
         overwrite: replace the results of an earlier run with other sizes or seed (otherwise
             refused: ``--quick`` into a full demo's folder would replace its results).
+        table: the printed table's style (:func:`format_table`).
 
     Returns:
         A :class:`DemoResult`; its ``table`` is what the command prints.
@@ -366,9 +368,9 @@ def run_demo(
         plot_per_joint_errors(evaluations, out / "per_joint.png"),
     ]
     seconds = time.perf_counter() - t_start
-    table = format_table(results, cfg.test_points)
+    table_text = format_table(results, cfg.test_points, style=table)
     lines = [
-        table,
+        table_text,
         "",
         f"comparison: {comparison}",
         f"plots: {', '.join(str(p) for p in plots)}",
@@ -398,12 +400,21 @@ def _slug(label: str) -> str:
     return "".join(c if c.isalnum() else "-" for c in label.lower()).strip("-")
 
 
-def format_table(results, points: int) -> str:
-    """The demo's table: method, mean error, seen / unseen, frames within 20 and 40 mm,
-    ms/frame."""
-    header = ["method", "mean (mm)", "seen (mm)", "unseen (mm)", "<= 20 mm", "<= 40 mm"]
+def format_table(results, points: int, *, style: str = "text") -> str:
+    """The demo's table.
+
+    ``text``: method, mean error, seen / unseen, frames within 20 and 40 mm (%), ms/frame;
+    ``markdown`` / ``latex``: the table of ``handbench evaluate --table`` (mean, success rates,
+    seen / unseen, per-joint errors) of every method, to paste into a paper.
+    """
+    from handbench.evaluation.report import format_table as evaluation_table
+    from handbench.evaluation.tables import percent, render_table
+
+    if style != "text":
+        return evaluation_table([r.report["evaluation"] for r in results], style=style)
+    header = ["method", "mean (mm)", "seen (mm)", "unseen (mm)", "<= 20 mm (%)", "<= 40 mm (%)"]
     header.append(f"ms/frame @ {points}")
-    rows = [header]
+    rows = []
     for r in results:
         s = r.report["summary"]
         ms = r.timing["inference"]["ms_per_frame"].get(str(points))
@@ -414,26 +425,17 @@ def format_table(results, points: int) -> str:
                 f"{s['mean_error_mm']:.2f}",
                 _opt(s.get("seen_mean_error_mm")),
                 _opt(s.get("unseen_mean_error_mm")),
-                *("-" if w is None else f"{100 * w:.1f} %" for w in within),
+                *(percent(w) for w in within),
                 "-" if ms is None else (f"{ms:.2f}" if ms >= 0.01 else f"{ms:.1g}"),
             ]
         )
-    widths = [max(len(row[i]) for row in rows) for i in range(len(header))]
-    lines = []
-    for k, row in enumerate(rows):
-        cells = [row[0].ljust(widths[0])] + [
-            c.rjust(w) for c, w in zip(row[1:], widths[1:], strict=True)
-        ]
-        lines.append("  ".join(cells))
-        if k == 0:
-            lines.append("  ".join("-" * w for w in widths))
     first = results[0].report
-    lines.append(
+    note = (
         f"({first['test_store']['frames']} synthetic HANDS2017 test frames, "
-        f"{first['evaluation']['joints']} joints; <= t mm: frames whose worst joint is within "
-        "t mm)"
+        f"{first['evaluation']['joints']} joints; <= t mm (%): frames whose worst joint is "
+        "within t mm, in %)"
     )
-    return "\n".join(lines)
+    return render_table(header, rows, style="text") + "\n" + note
 
 
 def _opt(value) -> str:

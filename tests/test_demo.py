@@ -39,7 +39,7 @@ def test_quick_demo_prints_the_table(demo_run):
     assert [r.split("  ")[0] for r in rows] == [m.label for m in QUICK.methods]
     for row in rows:
         cells = row.split()
-        assert float(cells[-8]) > 0  # mean error, mm
+        assert float(cells[-6]) > 0  # mean error, mm
     assert f"submission: {out / 'submission'}" in result.output
     assert "comparison:" in result.output and "plots:" in result.output
 
@@ -113,3 +113,15 @@ def test_other_settings_do_not_replace_the_results_without_overwrite(demo_run, c
         "demo, seed 2 would replace them: add --overwrite, or choose another --out\n"
     )
     assert (out / "reports" / "respel" / "report.json").read_bytes() == before
+
+
+def test_the_table_for_a_paper(demo_run):
+    out, _ = demo_run
+    result = CliRunner().invoke(
+        cli, ["demo", "--quick", "--out", str(out), "--seed", "1", "--table", "latex", "-q"]
+    )
+    assert result.exit_code == 0, result.output
+    lines = result.output.splitlines()
+    assert lines[0] == r"\begin{tabular}{l" + "r" * (6 + 21) + "}"
+    assert lines[2].startswith(r"method & frames & mean (mm) & $\leq$ 20 mm (\%) &")
+    assert [line.split(" & ")[0] for line in lines[4:7]] == ["ResPEL", "PointNet", "mean pose"]

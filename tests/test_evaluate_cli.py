@@ -96,7 +96,7 @@ def test_several_predictions_table_json_and_plots(nyu_files):
         "nyu",
     ]
     table = _run(*args).stdout
-    assert "Method A" in table and "Method B" in table and "<=20 mm" in table
+    assert "Method A" in table and "Method B" in table and "<= 20 mm (%)" in table
     payload = json.loads(_run(*args, "--json").stdout)
     assert [p["label"] for p in payload] == ["Method A", "Method B"]
     assert payload[0]["mean_error_mm"] < payload[1]["mean_error_mm"]

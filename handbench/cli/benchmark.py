@@ -105,6 +105,13 @@ def _points_list(text: str | None) -> tuple[int, ...]:
     type=click.Path(file_okay=False, path_type=Path),
     help="Report folder [default: $HANDBENCH_HOME/reports/<estimator>-<preset>_<dataset>-<split>].",
 )
+@click.option(
+    "--table",
+    "table_style",
+    type=click.Choice(["markdown", "latex"]),
+    help="Also print the evaluation of this method and the --compare ones as a markdown or "
+    "LaTeX table (mean, success rates, per-joint errors), to paste into a paper.",
+)
 @click.option("-q", "--quiet", is_flag=True, help="No progress bars.")
 def benchmark(
     name,
@@ -123,6 +130,7 @@ def benchmark(
     threads,
     others,
     out,
+    table_style,
     quiet,
 ):
     """Fit, predict, evaluate and report: the one way every method is compared.
@@ -167,4 +175,9 @@ def benchmark(
     click.echo(summary_line(result))
     if previous:
         click.echo(compare([result, *previous]), nl=False)
+    if table_style is not None:
+        from handbench.evaluation.report import format_table
+
+        evaluations = [r["evaluation"] for r in [result.report, *previous]]
+        click.echo(format_table(evaluations, style=table_style))
     click.echo(f"report: {result.out / 'report.md'}")

@@ -7,6 +7,8 @@ from pathlib import Path
 
 import click
 
+from handbench.evaluation.tables import TABLE_STYLES
+
 
 @click.command("demo")
 @click.option(
@@ -34,8 +36,17 @@ import click
     is_flag=True,
     help="Replace the results of an earlier run with other sizes or seed in --out.",
 )
+@click.option(
+    "--table",
+    "table_style",
+    type=click.Choice(TABLE_STYLES),
+    default="text",
+    show_default=True,
+    help="The printed table: text, or markdown / latex (every method's evaluation with "
+    "per-joint errors, to paste into a paper).",
+)
 @click.option("-q", "--quiet", is_flag=True, help="No progress bars or stage headers.")
-def demo(out, seed, quick, threads, overwrite, quiet):
+def demo(out, seed, quick, threads, overwrite, table_style, quiet):
     """Run the whole toolkit on synthetic data in the HANDS2017 layout, on this CPU.
 
     synth (training set; test set of seen and unseen subjects) -> prepare -> train ResPEL and
@@ -47,6 +58,12 @@ def demo(out, seed, quick, threads, overwrite, quiet):
     from handbench.demo import run_demo
 
     result = run_demo(
-        out, seed=seed, quick=quick, threads=threads, progress=not quiet, overwrite=overwrite
+        out,
+        seed=seed,
+        quick=quick,
+        threads=threads,
+        progress=not quiet,
+        overwrite=overwrite,
+        table=table_style,
     )
     click.echo(result.table)

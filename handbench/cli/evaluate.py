@@ -7,6 +7,7 @@ from pathlib import Path
 import click
 
 from handbench.evaluation.formats import FORMATS
+from handbench.evaluation.tables import TABLE_STYLES
 
 
 def _split_list(values) -> list[str] | None:
@@ -93,6 +94,23 @@ def _split_list(values) -> list[str] | None:
     help="Print one JSON object (a list for several --pred) instead of the table.",
 )
 @click.option(
+    "--table",
+    "table_style",
+    type=click.Choice(TABLE_STYLES),
+    default="text",
+    show_default=True,
+    help="The table's form: text, or markdown / latex to paste into a paper (those add the "
+    "per-joint errors).",
+)
+@click.option(
+    "--within",
+    "within_mm",
+    multiple=True,
+    type=click.IntRange(0, 84),
+    help="Success-rate columns: frames whose worst joint is within T mm, in % "
+    "(repeat; default 20 and 40).",
+)
+@click.option(
     "--plot",
     type=click.Path(path_type=Path),
     default=None,
@@ -110,6 +128,8 @@ def evaluate(
     seen,
     joints,
     as_json,
+    table_style,
+    within_mm,
     plot,
 ):
     """Score predictions against ground truth, as papers report it.
@@ -119,7 +139,8 @@ def evaluate(
 
     \b
     Examples:
-      handbench evaluate --pred preds.txt --dataset nyu
+      handbench evaluate --pred preds.txt
+      handbench evaluate --pred preds.txt --dataset nyu --table latex --within 10 --within 20
       handbench evaluate --pred CVPR18_NYU_V2V_PoseNet.txt --gt nyu_test_groundtruth_label.txt \\
           --dataset nyu --json
       handbench evaluate --pred a.txt --pred b.txt --label A --label B --gt GT --plot cmp.png
@@ -145,7 +166,10 @@ def evaluate(
                 "for frames the store skipped",
                 err=True,
             )
-    click.echo(to_json(results) if as_json else format_table(results))
+    if as_json:
+        click.echo(to_json(results))
+    else:
+        click.echo(format_table(results, style=table_style, within_mm=within_mm or (20, 40)))
     if plot is not None:
         from handbench.evaluation.plots import write_plots
 

@@ -30,6 +30,7 @@ from handbench.evaluation.formats import (
     read_joints,
     read_subjects,
 )
+from handbench.evaluation.tables import percent, render_table
 
 #: The thresholds the table reports (max-frame success rate), in mm.
 TABLE_THRESHOLDS_MM = (20, 40)
@@ -345,12 +346,29 @@ def to_json(results: list[dict]) -> str:
     return json.dumps(payload, indent=2)
 
 
-def format_table(results: list[dict]) -> str:
-    """A readable comparison table (one row per method).
+def format_table(
+    results: list[dict], *, style: str = "text", within_mm: Sequence[float] = TABLE_THRESHOLDS_MM
+) -> str:
+    """The comparison table, one row per method (:mod:`handbench.evaluation.tables`).
 
-    Columns: method, frames, mean joint error, fraction of frames whose worst joint is within
-    20 and 40 mm (max-frame), then the mean error per subject and SEEN/UNSEEN when known.
+    Columns: method, frames, mean joint error (mm), the percentage of frames whose worst joint
+    is within each of ``within_mm`` (max-frame), the mean error per subject and SEEN / UNSEEN
+    when known, and for ``markdown`` / ``latex`` (to paste into a paper) the mean error of
+    each joint. A note line under it says what the columns are (a ``%`` comment in LaTeX).
+
+    Args:
+        results: :func:`evaluate_files` dicts.
+        style: ``text`` (wraps at 100 characters), ``markdown`` or ``latex``.
+        within_mm: thresholds (mm) of the success-rate columns; each one of the curves'.
     """
+    first = results[0]
+    thresholds = [float(t) for t in first.get("thresholds_mm", metrics.THRESHOLDS_MM.tolist())]
+    for t in within_mm:
+        if float(t) not in thresholds:
+            raise HandbenchError(
+                f"--within {t:g}: success rates are known at {thresholds[0]:g}..{thresholds[-1]:g}"
+                " mm in steps of 1 mm"
+            )
     groups = []
     for result in results:
         for key in result.get("per_subject", {}):
@@ -359,34 +377,32 @@ def format_table(results: list[dict]) -> str:
         for key in result.get("seen_unseen", {}):
             if key not in groups:
                 groups.append(key)
+    joint_names = list(first.get("joint_names") or range(first["joints"]))
+    per_joint = style != "text"
     header = ["method", "frames", "mean (mm)"]
-    header += [f"<={t} mm" for t in TABLE_THRESHOLDS_MM] + [f"{g} (mm)" for g in groups]
-    rows = [header]
+    header += [f"<= {t:g} mm (%)" for t in within_mm] + [f"{g} (mm)" for g in groups]
+    if per_joint:
+        header += [f"{name} (mm)" for name in joint_names]
+    rows = []
     for result in results:
         within = result["fraction_within"]["max-frame"]
-        thresholds = result.get("thresholds_mm", metrics.THRESHOLDS_MM.tolist())
-        row = [result.get("label", ""), str(result["frames"]), f"{result['mean_error_mm']:.3f}"]
-        for t in TABLE_THRESHOLDS_MM:
-            row.append(f"{within[thresholds.index(t)]:.3f}" if t in thresholds else "-")
+        row = [result.get("label", ""), str(result["frames"]), f"{result['mean_error_mm']:.2f}"]
+        row += [percent(within[thresholds.index(float(t))]) for t in within_mm]
         for group in groups:
             if group.startswith("subject "):
                 summary = result.get("per_subject", {}).get(group[len("subject ") :])
             else:
                 summary = result.get("seen_unseen", {}).get(group)
-            row.append(f"{summary['mean_error_mm']:.3f}" if summary else "-")
+            row.append(f"{summary['mean_error_mm']:.2f}" if summary else "-")
+        if per_joint:
+            errors = result["per_joint_error_mm"]
+            row += [f"{e:.2f}" for e in errors] + ["-"] * (len(joint_names) - len(errors))
         rows.append(row)
-    widths = [max(len(r[i]) for r in rows) for i in range(len(header))]
-    lines = []
-    for k, row in enumerate(rows):
-        cells = [row[0].ljust(widths[0])] + [
-            c.rjust(w) for c, w in zip(row[1:], widths[1:], strict=True)
-        ]
-        lines.append("  ".join(cells).rstrip())
-        if k == 0:
-            lines.append("  ".join("-" * w for w in widths))
-    first = results[0]
     note = (
         f"{first.get('dataset', '')}, {first['joints']} joints ({first.get('layout', '')}); "
-        "<=t mm: fraction of frames whose worst joint is within t mm (max-frame)"
+        "<= t mm (%): frames whose worst joint is within t mm (max-frame), in %"
     )
-    return "\n".join([*lines, note])
+    table = render_table(header, rows, style=style)
+    if style == "latex":
+        return f"{table}\n% {note}"
+    return f"{table}\n\n{note}" if style == "markdown" else f"{table}\n{note}"
