@@ -1142,19 +1142,18 @@ def _run_chunks(
 ):
     """Process chunks ``todo`` in ``pool`` (:func:`_start_pool`, shut down by the caller) or, if
     None, in this process; mark each done after it is written."""
-    from tqdm import tqdm
+    from handbench.core.progress import progress_bar
 
     def task(c):
         lo, hi = c * chunk, min((c + 1) * chunk, len(records))
         return c, lo, records[lo:hi], centers[lo:hi]
 
-    bar = tqdm(
+    bar = progress_bar(
         total=total,
         initial=total - remaining,
         unit="frame",
         desc=f"{job.config.dataset} {job.config.split}",
         disable=not progress,
-        dynamic_ncols=True,
     )
 
     errors: list[_ChunkResult] = []

@@ -159,17 +159,26 @@ class StoreDataset(torch.utils.data.Dataset):
         points_reader, joints_reader = self._reader_pair()
         points = points_reader.take(indices)
         joints = joints_reader.take(indices) if joints_reader is not None else None
-        items = []
+        out_p = np.empty((len(indices), self.num_points, 3), dtype=np.float32)
+        out_j = None if joints is None else np.empty_like(joints)
         for k, i in enumerate(indices.tolist()):
             rng = np.random.default_rng([self.seed, _STREAM_DATASET, self.epoch, i])
             p = sample_points(points[k], self.num_points, rng)
-            j = joints[k] if joints is not None else None
+            j = None if joints is None else joints[k]
             if self.augment:
                 p, j = augment_batch(p[None], None if j is None else j[None], rng)
                 p, j = p[0], (None if j is None else j[0])
-            item = {"points": torch.from_numpy(np.ascontiguousarray(p, dtype=np.float32))}
-            if j is not None:
-                item["joints"] = torch.from_numpy(np.ascontiguousarray(j, dtype=np.float32))
+            out_p[k] = p
+            if out_j is not None:
+                out_j[k] = j
+        # Items are views of the batch's arrays (the collate copies them once, into the batch).
+        batch_p = torch.from_numpy(out_p)
+        batch_j = None if out_j is None else torch.from_numpy(out_j)
+        items = []
+        for k, i in enumerate(indices.tolist()):
+            item = {"points": batch_p[k]}
+            if batch_j is not None:
+                item["joints"] = batch_j[k]
             item["index"] = i
             item["frame_id"] = str(self.frame_ids[i])
             items.append(item)

@@ -90,6 +90,13 @@ def test_nyu_end_to_end_and_plain_defaults(work):
         f"nyu train: 3 frames, 0 skipped (centre gt, cube 300 mm) -> {home}/nyu-train.zarr" in out
     )
     assert f"nyu test: 4 frames, 0 skipped (centre gt, cube 300 mm) -> {home}/nyu-test.zarr" in out
+    # NYU's default test centres are the ground truth: one line says how to test as papers do.
+    warnings = [line for line in out.splitlines() if line.startswith("warning: ")]
+    assert warnings == [
+        "warning: nyu test crops are centred on the ground truth, which is not the published "
+        "protocol: pass the reference centres with --centers FILE (e.g. V2V-PoseNet's "
+        "center_test_refined.txt; docs/preprocessing.md) for numbers comparable to papers"
+    ]
     ids = [f"test/depth_1_{i:07d}.png" for i in range(1, 5)]
     store = check_store(home / "nyu-test.zarr", "nyu", truth, ids, ["1"] * 4, root=work / "raw")
     assert store.layout == "nyu36" and store.points.shape == (4, POINTS, 3)
@@ -115,7 +122,9 @@ def test_nyu_three_views_and_subject_cube(work):
 # --- HANDS2017 ---------------------------------------------------------------------------------
 def test_hands2017_end_to_end_with_boxes(work):
     truth = fakes.write_fake_hands2017(work / "raw", train=3, test=4)
-    run("hands2017", "--root", work / "raw", "--out", work / "stores", "--points", POINTS, "-q")
+    out = run("hands2017", "--root", work / "raw", "--out", work / "stores", "--points", POINTS,
+              "-q")  # fmt: skip
+    assert "warning" not in out  # test crops centred on the challenge's boxes
     train = check_store(
         work / "stores/hands2017-train.zarr", "hands2017", truth,
         [f"training/images/image_D{i:08d}.png" for i in (1, 2, 3)], ["", "", ""],

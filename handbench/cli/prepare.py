@@ -243,6 +243,24 @@ def prepare(
     )  # fmt: skip
     for name, path in stores.items():
         click.echo(_summary(spec.name, name, Path(path)))
+        warning = _protocol_warning(spec.name, name, Path(path))
+        if warning:
+            click.echo(warning, err=True)
+
+
+def _protocol_warning(dataset: str, split: str, path: Path) -> str | None:
+    """One line when a test split's crops are centred on its ground truth (not the protocol
+    of published results, which crop around reference centres)."""
+    from handbench.storage.store import read_store_attrs
+
+    config = (read_store_attrs(path) or {}).get("config", {})
+    if split != "test" or config.get("center_source") != "gt":
+        return None
+    return (
+        f"warning: {dataset} test crops are centred on the ground truth, which is not the "
+        "published protocol: pass the reference centres with --centers FILE (e.g. V2V-PoseNet's "
+        "center_test_refined.txt; docs/preprocessing.md) for numbers comparable to papers"
+    )
 
 
 def _summary(dataset: str, split: str, path: Path) -> str:

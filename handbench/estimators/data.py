@@ -360,11 +360,11 @@ def predict_pointset(
     Returns:
         (F, J, 3) float32 joints in the normalised frame.
     """
-    from tqdm.auto import tqdm
+    from handbench.core.progress import progress_bar
 
     total = int(data.points.shape[0])
     out = None
-    with tqdm(total=total, desc="predict", unit="frame", disable=not progress) as bar:
+    with progress_bar(total=total, desc="predict", unit="frame", disable=not progress) as bar:
         for start, pts in iter_frames(
             data, batch_size=batch_size, num_points=num_points, seed=seed
         ):

@@ -45,6 +45,7 @@ import numpy as np
 import torch
 
 from handbench.core.atomic import atomic_path, atomic_write_text
+from handbench.core.progress import progress_bar
 from handbench.errors import HandbenchError
 from handbench.estimators.base import check_pointset, pointset_layout
 from handbench.estimators.data import BatchPlan, FrameReader, iter_train_batches
@@ -454,7 +455,6 @@ def fit_estimator(
                     pr,
                     jr,
                     ctx,
-                    tqdm,
                     progress,
                 )
                 if val is not None and ctx.is_main:
@@ -497,7 +497,7 @@ def _epoch_line(record: dict, epochs: int) -> str:
 
 
 def _train_epoch(
-    est, model, opt, train, plan, cfg, epoch, device, augment, pr, jr, ctx, tqdm, progress
+    est, model, opt, train, plan, cfg, epoch, device, augment, pr, jr, ctx, progress
 ) -> dict:
     lr = cfg.lr_at(epoch)
     for group in opt.param_groups:
@@ -517,7 +517,7 @@ def _train_epoch(
         joints_reader=jr,
     )
     prefetched = _prefetch(batches, PREFETCH_BATCHES)
-    bar = tqdm(
+    bar = progress_bar(
         prefetched,
         total=plan.steps,
         desc=f"epoch {epoch + 1}/{cfg.epochs}",

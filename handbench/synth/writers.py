@@ -573,9 +573,8 @@ def execute_plan(
     Returns:
         The output folder.
     """
-    from tqdm import tqdm
-
     from handbench import __version__
+    from handbench.core.progress import progress_bar
 
     out = Path(out_dir).expanduser().resolve()
     _check_out_dir(out, overwrite)
@@ -587,8 +586,8 @@ def execute_plan(
     stage.mkdir()
     try:
         results: list[JobResult] = []
-        with tqdm(total=len(plan.jobs), unit="frame", disable=not progress,
-                  desc=f"synth {plan.dataset}") as bar:  # fmt: skip
+        with progress_bar(total=len(plan.jobs), unit="frame", disable=not progress,
+                          desc=f"synth {plan.dataset}") as bar:  # fmt: skip
             if workers == 1:
                 for job in plan.jobs:
                     results.append(_run_job(str(stage), job))
