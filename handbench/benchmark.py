@@ -906,14 +906,28 @@ def segmentation_figure(est, store, path, *, frames: int = SEGMENTATION_FRAMES, 
     parts = np.asarray(est.segment(pts))
     pred = np.asarray(est.predict(pts))
     ids = [_strings(store.frame_ids)[int(i)] for i in picks]
+    layout = getattr(est, "layout_", None)
+    gt = None
+    if getattr(store, "has_joints", True) and layout:
+        from handbench.core.joints import convert_joints
+
+        gt = np.stack([np.asarray(store.joints[int(i)], dtype=np.float64) for i in picks])
+        if store.layout != layout:
+            gt = convert_joints(gt, store.layout, layout)
     plot_segmentation(
         pts,
         parts,
         path,
         joints_norm=pred,
-        layout=getattr(est, "layout_", None),
+        gt_joints_norm=gt,
+        layout=layout,
         titles=[Path(f).name for f in ids],
-        title=f"{est.name}: hand parts from the importance term ({n} points, grey: background)",
+        title=f"{est.name}: hand parts from the importance term, {n} points per test frame, "
+        "seen from the camera after view normalisation (x right, y down)",
+        caption="Each point takes the hand part of the joint it votes for most; grey points "
+        "vote for no joint (importance below 0.1 for every joint). The crop also keeps some "
+        "forearm points: they take the part of the nearest joint they vote for (often the "
+        "wrist's palm or a finger) unless they fall below that threshold.",
     )
     return {"frames": ids, "points": n, "part_fraction": part_fractions(parts)}
 

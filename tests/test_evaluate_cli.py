@@ -104,6 +104,13 @@ def test_several_predictions_table_json_and_plots(nyu_files):
     for name in ("cmp.png", "cmp_per_joint.png"):
         assert (tmp / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
         assert f"wrote {tmp / name}" in out.output
+    # The three curve modes side by side: a wider figure (the legend is under the panels).
+    from PIL import Image
+
+    _run(*args, "--plot", tmp / "all.png", "--curve", "all")
+    _run(*args, "--plot", tmp / "joint.png", "--curve", "joint")
+    widths = {n: Image.open(tmp / f"{n}.png").size[0] for n in ("cmp", "all", "joint")}
+    assert widths["all"] > 1.4 * widths["joint"] and widths["joint"] == widths["cmp"]
     with pytest.raises(SystemExit) as exc:
         main(
             [

@@ -116,6 +116,14 @@ def _split_list(values) -> list[str] | None:
     default=None,
     help="Write PNG figures: success curves to PLOT, per-joint errors to STEM_per_joint.png.",
 )
+@click.option(
+    "--curve",
+    type=click.Choice(["max-frame", "mean-frame", "joint", "all"]),
+    default="max-frame",
+    show_default=True,
+    help="Success curve of --plot: frames whose worst joint is within d (max-frame), frames "
+    "whose mean joint error is within d (mean-frame), joints within d (joint), or all three.",
+)
 def evaluate(
     preds,
     gt,
@@ -131,6 +139,7 @@ def evaluate(
     table_style,
     within_mm,
     plot,
+    curve,
 ):
     """Score predictions against ground truth, as papers report it.
 
@@ -173,5 +182,5 @@ def evaluate(
     if plot is not None:
         from handbench.evaluation.plots import write_plots
 
-        for path in write_plots(results, plot):
+        for path in write_plots(results, plot, curve=curve):
             click.echo(f"wrote {path}", err=as_json)

@@ -22,13 +22,16 @@ NYU14_DISPLAY = {
     "PALM_2": "wrist", "PALM_3": "palm",
 }  # fmt: skip
 
-_AXIS_LABELS = {
-    "max-frame": ("Maximum allowed distance to GT (mm)", "Fraction of frames within distance (%)"),
-    "mean-frame": ("Mean distance threshold (mm)", "Fraction of frames within distance (%)"),
-    "joint": ("Distance threshold (mm)", "Fraction of joints within distance (%)"),
+#: Plain-language title of each success-curve mode (d: the distance threshold).
+CURVE_TITLES = {
+    "max-frame": "frames whose worst joint is within d",
+    "mean-frame": "frames whose mean joint error is within d",
+    "joint": "joints within d",
 }
 #: The success-curve modes, in the order :func:`plot_success_panels` draws them.
-CURVE_MODES = tuple(_AXIS_LABELS)
+CURVE_MODES = tuple(CURVE_TITLES)
+#: ``--curve`` choices: one mode, or ``all`` (the three side by side).
+CURVE_CHOICES = (*CURVE_MODES, "all")
 
 
 def new_figure(width: float, height: float):
@@ -63,23 +66,23 @@ def _draw_success(ax, results: list[dict], mode: str) -> None:
     for result, color in zip(results, _colors(len(results)), strict=True):
         thresholds = result.get("thresholds_mm", list(range(85)))
         within = 100.0 * np.asarray(result["fraction_within"][mode])
-        label = f"{result.get('label', '')} ({result['mean_error_mm']:.2f} mm)"
+        label = f"{result.get('label', '')} (mean {result['mean_error_mm']:.2f} mm)"
         ax.plot(thresholds, within, label=label, color=color, linewidth=1.6)
-    xlabel, ylabel = _AXIS_LABELS[mode]
-    ax.set_xlabel(xlabel)
-    ax.set_ylabel(ylabel)
+    ax.set_xlabel("distance threshold d (mm)")
+    ax.set_ylabel("joints (%)" if mode == "joint" else "frames (%)")
     ax.set_xlim(0, max(max(r.get("thresholds_mm", [84])) for r in results))
     ax.set_ylim(0, 100)
     ax.grid(True, alpha=0.4)
 
 
-def _title(results: list[dict]) -> str:
+def _about(results: list[dict]) -> str:
     first = results[0]
-    return f"{first.get('dataset', '')}: {first['frames']} frames, {first['joints']} joints"
+    return f"{first.get('dataset', '')}, {first['frames']} frames, {first['joints']} joints"
 
 
 def plot_success_curves(results: list[dict], path, *, mode: str = "max-frame") -> Path:
-    """Success curves of every method on one axes (the figure papers show).
+    """Success curves of every method on one axes (the figure papers show), the legend to the
+    right of the axes.
 
     Args:
         results: :func:`~handbench.evaluation.report.evaluate_files` dicts.
@@ -89,16 +92,19 @@ def plot_success_curves(results: list[dict], path, *, mode: str = "max-frame") -
     Returns:
         ``path``.
     """
-    fig = new_figure(6.4, 4.8)
+    if mode not in CURVE_TITLES:
+        raise HandbenchError(f"unknown curve {mode!r}: use one of {', '.join(CURVE_CHOICES)}")
+    fig = new_figure(6.4, 4.4)
     ax = fig.add_subplot()
     _draw_success(ax, results, mode)
-    ax.legend(loc="lower right", fontsize="small")
-    ax.set_title(_title(results))
+    ax.legend(loc="upper left", bbox_to_anchor=(1.02, 1.0), fontsize="small", frameon=False)
+    ax.set_title(f"{CURVE_TITLES[mode]}\n({_about(results)})", fontsize="medium")
     return save_figure(fig, Path(path))
 
 
 def plot_success_panels(results: list[dict], path) -> Path:
-    """The three success curves side by side (max-frame, mean-frame, joint), every method on each.
+    """The three success curves side by side (max-frame, mean-frame, joint), every method on
+    each, one legend under them.
 
     Args:
         results: :func:`~handbench.evaluation.report.evaluate_files` dicts.
@@ -111,18 +117,20 @@ def plot_success_panels(results: list[dict], path) -> Path:
     for k, mode in enumerate(CURVE_MODES):
         ax = fig.add_subplot(1, len(CURVE_MODES), k + 1)
         _draw_success(ax, results, mode)
-        ax.set_title(mode, fontsize="medium")
-        if k == 0:
-            ax.legend(loc="lower right", fontsize="small")
-    fig.suptitle(_title(results), fontsize="medium")
+        ax.set_title(CURVE_TITLES[mode], fontsize="medium")
+    handles, labels = ax.get_legend_handles_labels()
+    fig.legend(handles, labels, loc="upper center", bbox_to_anchor=(0.5, 0.0),
+               ncol=min(len(labels), 3), fontsize="small", frameon=False)  # fmt: skip
+    fig.suptitle(f"Success rates ({_about(results)})", fontsize="medium")
     return save_figure(fig, Path(path))
 
 
 def plot_per_joint_errors(results: list[dict], path) -> Path:
-    """Mean error per joint (and over all joints), one bar per method, grouped by joint."""
+    """Mean error per joint (and over all joints), one bar per method, grouped by joint; the
+    legend to the right of the axes."""
     first = results[0]
     names = first.get("joint_names") or [str(j) for j in range(first["joints"])]
-    names = [NYU14_DISPLAY.get(n, n) for n in names] + ["mean"]
+    names = [NYU14_DISPLAY.get(n, n) for n in names] + ["all joints"]
     count = len(results)
     fig = new_figure(max(6.4, 0.45 * len(names) * max(1, count / 2) + 1.5), 4.8)
     ax = fig.add_subplot()
@@ -134,14 +142,23 @@ def plot_per_joint_errors(results: list[dict], path) -> Path:
                color=color)  # fmt: skip
     ax.set_xticks(x)
     ax.set_xticklabels(names, rotation=60, ha="right")
-    ax.set_ylabel("Mean error (mm)")
+    ax.set_xlim(-0.6, len(names) - 0.4)
+    ax.set_xlabel("joint")
+    ax.set_ylabel("mean error (mm)")
+    ax.set_title(f"Mean error per joint ({_about(results)})", fontsize="medium")
     ax.grid(True, axis="y", alpha=0.4)
-    ax.legend(loc="upper left", fontsize="small")
+    ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize="small", frameon=False)
     return save_figure(fig, Path(path))
 
 
-def write_plots(results: list[dict], path) -> list[Path]:
-    """Both figures: ``path`` (max-frame success curves) and ``<stem>_per_joint.png``.
+def write_plots(results: list[dict], path, *, curve: str = "max-frame") -> list[Path]:
+    """The success curves at ``path`` and the per-joint errors at ``<stem>_per_joint.png``.
+
+    Args:
+        results: :func:`~handbench.evaluation.report.evaluate_files` dicts.
+        path: the success-curve PNG (``.png`` is added when missing).
+        curve: ``max-frame``, ``mean-frame``, ``joint`` (one curve), or ``all`` (the three
+            side by side).
 
     Returns:
         The paths written.
@@ -149,5 +166,11 @@ def write_plots(results: list[dict], path) -> list[Path]:
     path = Path(path)
     if path.suffix.lower() != ".png":
         path = path.with_suffix(path.suffix + ".png") if path.suffix else path.with_suffix(".png")
+    if curve not in CURVE_CHOICES:
+        raise HandbenchError(f"unknown curve {curve!r}: use one of {', '.join(CURVE_CHOICES)}")
     per_joint = path.with_name(f"{path.stem}_per_joint.png")
-    return [plot_success_curves(results, path), plot_per_joint_errors(results, per_joint)]
+    if curve == "all":
+        success = plot_success_panels(results, path)
+    else:
+        success = plot_success_curves(results, path, mode=curve)
+    return [success, plot_per_joint_errors(results, per_joint)]

@@ -6,7 +6,7 @@ segmentation label: each point takes the hand part of the joint it votes for mos
 (:meth:`handbench.estimators.respel.ResPEL.segment`). This module draws that: one panel per frame,
 the points in the normalised frame seen from the camera (x right, y down), coloured by part with
 :data:`handbench.core.joints.PART_COLORS` and grey for background, drawn far to near so that
-the near surface is on top; optionally the predicted skeleton on top.
+the near surface is on top; optionally the ground-truth and predicted skeletons on top.
 """
 
 from __future__ import annotations
@@ -54,9 +54,11 @@ def plot_segmentation(
     path,
     *,
     joints_norm: np.ndarray | None = None,
+    gt_joints_norm: np.ndarray | None = None,
     layout: str | None = None,
     titles: Sequence[str] | None = None,
     title: str | None = None,
+    caption: str | None = None,
     point_size: float = 4.0,
 ) -> Path:
     """Draw segmented point clouds, one panel per frame (the paper's Fig. 5).
@@ -65,10 +67,13 @@ def plot_segmentation(
         points_norm: (K, N, 3) points of K frames in the normalised frame.
         parts: (K, N) part id per point (-1 background), e.g. ``ResPEL.segment(points)``.
         path: PNG to write (atomically).
-        joints_norm: optional (K, J, 3) joints (normalised frame) drawn as a skeleton.
-        layout: the joint layout of ``joints_norm`` (its bones are drawn).
+        joints_norm: optional (K, J, 3) predicted joints (normalised frame), drawn as a dashed
+            skeleton.
+        gt_joints_norm: optional (K, J, 3) ground-truth joints, drawn as a solid skeleton.
+        layout: the joint layout of the skeletons (its bones are drawn).
         titles: one title per panel (e.g. the frame ids).
         title: the figure's title.
+        caption: text under the legend (what the picture shows, how to read it).
         point_size: marker area in points^2.
 
     Returns:
@@ -83,7 +88,12 @@ def plot_segmentation(
     count = points_norm.shape[0]
     if count == 0:
         raise HandbenchError("no frames to draw")
-    bones = get_layout(layout).bones if (joints_norm is not None and layout) else ()
+    bones = get_layout(layout).bones if layout else ()
+    skeletons = [
+        (np.asarray(j, dtype=np.float64), style)
+        for j, style in ((gt_joints_norm, _GT_STYLE), (joints_norm, _PRED_STYLE))
+        if j is not None
+    ]
     cols = min(count, 4)
     rows = -(-count // cols)
     fig = new_figure(3.0 * cols, 3.2 * rows + 0.5)
@@ -99,11 +109,11 @@ def plot_segmentation(
         order = np.argsort(-pts[keep, 2], kind="stable")  # far first: near points drawn on top
         sel = np.flatnonzero(keep)[order]
         ax.scatter(pts[sel, 0], pts[sel, 1], s=point_size, c=colors[k][sel], linewidths=0)
-        if joints_norm is not None:
-            jts = np.asarray(joints_norm[k], dtype=np.float64)
+        for joints, style in skeletons:
+            jts = joints[k]
             for a, b in bones:
-                ax.plot(jts[[a, b], 0], jts[[a, b], 1], color="black", linewidth=0.8, alpha=0.8)
-            ax.scatter(jts[:, 0], jts[:, 1], s=6, c="black", linewidths=0)
+                ax.plot(jts[[a, b], 0], jts[[a, b], 1], **style)
+            ax.scatter(jts[:, 0], jts[:, 1], s=6, c=style["color"], linewidths=0)
         ax.set_xlim(-half, half)
         ax.set_ylim(half, -half)  # y down, as the camera sees it
         ax.set_aspect("equal")
@@ -111,16 +121,28 @@ def plot_segmentation(
         ax.set_yticks([])
         if titles is not None:
             ax.set_title(str(titles[k]), fontsize="small")
+    from matplotlib.lines import Line2D
     from matplotlib.patches import Patch
 
     handles = [Patch(color=np.array(PART_COLORS[p]) / 255.0, label=p) for p in PARTS]
     handles.append(Patch(color=np.array(PART_COLORS["background"]) / 255.0, label="background"))
-    fig.legend(handles=handles, loc="lower center", ncol=len(handles), fontsize="small",
-               frameon=False)  # fmt: skip
+    if gt_joints_norm is not None:
+        handles.append(Line2D([], [], label="ground truth", **_GT_STYLE))
+    if joints_norm is not None:
+        handles.append(Line2D([], [], label="prediction", **_PRED_STYLE))
+    fig.legend(handles=handles, loc="upper center", bbox_to_anchor=(0.5, 0.02),
+               ncol=len(handles), fontsize="small", frameon=False)  # fmt: skip
+    if caption:
+        fig.text(0.5, -0.06, caption, ha="center", va="top", fontsize="small", wrap=True)
     if title:
         fig.suptitle(title, fontsize="medium")
-    fig.subplots_adjust(bottom=0.12 if rows == 1 else 0.06, wspace=0.05, hspace=0.15)
+    fig.subplots_adjust(wspace=0.05, hspace=0.15)
     return save_figure(fig, Path(path))
+
+
+#: Skeleton styles: the ground truth solid black, the prediction dashed magenta.
+_GT_STYLE = {"color": "black", "linewidth": 1.0, "alpha": 0.9, "linestyle": "-"}
+_PRED_STYLE = {"color": "#d01c8b", "linewidth": 1.0, "alpha": 0.9, "linestyle": "--"}
 
 
 __all__ = ["part_colors", "part_fractions", "plot_segmentation"]
