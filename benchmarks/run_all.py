@@ -348,8 +348,10 @@ def _loading_summary(doc: dict) -> list[dict]:
 
 def render_loading(doc: dict) -> list[str]:
     lines = ["## 3. Loading for training", ""]
+    machine = doc.get("machine") or {}
+    on = f" on {machine['cpu']} ({machine['cores']} cores)" if machine.get("cpu") else ""
     lines += [
-        f"`{doc['command']}`; load average {doc.get('load_start')} at the start, "
+        f"`{doc['command']}`{on}; load average {doc.get('load_start')} at the start, "
         f"{doc.get('load_end')} at the end.",
         "",
     ]
