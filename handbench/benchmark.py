@@ -778,25 +778,13 @@ def _device(est) -> str:
 
 def _score_arrays(joints_mm, layout, test_store, label, seen) -> dict:
     """Score predictions given as arrays, as :func:`evaluate_files` scores the written file."""
-    from handbench.core.joints import DATASET_EVAL_LAYOUT, convert_joints, get_layout
-    from handbench.evaluation.report import evaluate_arrays
+    from handbench.evaluation.report import evaluate_predictions
 
-    eval_layout = get_layout(DATASET_EVAL_LAYOUT[test_store.dataset])
-    gt = np.asarray(test_store.joints_mm, dtype=np.float64)
-    if test_store.layout != eval_layout.name:
-        gt = convert_joints(gt, test_store.layout, eval_layout.name)
     # Rounded as the prediction file rounds, so that this equals scoring a written file.
     pred = np.round(np.asarray(joints_mm, dtype=np.float64), 4)
-    if layout != eval_layout.name:
-        pred = convert_joints(pred, layout, eval_layout.name)
-    subjects = np.array(_strings(test_store.subjects), dtype=str)
-    subjects = subjects if np.any(subjects != "") else None
-    result = evaluate_arrays(
-        gt, pred, subjects=subjects, seen_subjects=seen if subjects is not None else None,
-        joint_names=eval_layout.joints,
-    )  # fmt: skip
-    result["label"] = label
-    return result
+    return evaluate_predictions(
+        test_store, test_store.frame_ids, pred, layout=layout, label=label, seen_subjects=seen
+    )
 
 
 def _build_report(

@@ -11,6 +11,7 @@ the near surface is on top; optionally the ground-truth and predicted skeletons 
 
 from __future__ import annotations
 
+import textwrap
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -96,7 +97,7 @@ def plot_segmentation(
     ]
     cols = min(count, 4)
     rows = -(-count // cols)
-    fig = new_figure(3.0 * cols, 3.2 * rows + 0.5)
+    fig = new_figure(3.0 * cols, 3.0 * rows + 0.6)
     colors = part_colors(parts)
     # One square extent for every panel, so hand sizes compare across frames.
     xy = points_norm[..., :2]
@@ -130,13 +131,16 @@ def plot_segmentation(
         handles.append(Line2D([], [], label="ground truth", **_GT_STYLE))
     if joints_norm is not None:
         handles.append(Line2D([], [], label="prediction", **_PRED_STYLE))
-    fig.legend(handles=handles, loc="upper center", bbox_to_anchor=(0.5, 0.02),
-               ncol=len(handles), fontsize="small", frameon=False)  # fmt: skip
+    fig.subplots_adjust(bottom=0.02, top=0.84 if rows == 1 else 0.92, wspace=0.05, hspace=0.15)
+    fig.legend(handles=handles, loc="upper center", bbox_to_anchor=(0.5, 0.0),
+               ncol=min(len(handles), 5), fontsize="small", frameon=False)  # fmt: skip
+    chars = int(16 * fig.get_figwidth())  # about this many small-font characters per line
     if caption:
-        fig.text(0.5, -0.06, caption, ha="center", va="top", fontsize="small", wrap=True)
+        text = textwrap.fill(caption, chars)
+        # Under the legend's two rows: half an inch below the figure's bottom edge.
+        fig.text(0.5, -0.5 / fig.get_figheight(), text, ha="center", va="top", fontsize="small")
     if title:
-        fig.suptitle(title, fontsize="medium")
-    fig.subplots_adjust(wspace=0.05, hspace=0.15)
+        fig.suptitle(textwrap.fill(title, int(0.6 * chars)), fontsize="medium")
     return save_figure(fig, Path(path))
 
 
