@@ -122,6 +122,7 @@ def test_the_table_for_a_paper(demo_run):
     )
     assert result.exit_code == 0, result.output
     lines = result.output.splitlines()
-    assert lines[0] == r"\begin{tabular}{l" + "r" * (6 + 21) + "}"
+    # frames, mean, <= 20 and 40 mm, 6 test subjects, seen and unseen, the 21 joints
+    assert lines[0] == r"\begin{tabular}{l" + "r" * (2 + 2 + 6 + 2 + 21) + "}"
     assert lines[2].startswith(r"method & frames & mean (mm) & $\leq$ 20 mm (\%) &")
     assert [line.split(" & ")[0] for line in lines[4:7]] == ["ResPEL", "PointNet", "mean pose"]
