@@ -243,7 +243,12 @@ def _names_dataset(gt) -> bool:
         return False
     if not isinstance(gt, (str, Path)) or Path(gt).is_dir() or Path(gt).suffix == ".zarr":
         return True
-    return detect_format(gt) in ("handbench", "hands2017")
+    try:
+        with open(gt, "rb") as fh:
+            head = fh.read(1 << 16)  # the first lines tell the format
+    except OSError:
+        return False  # reading it again names the problem
+    return bool(head.strip()) and detect_format(gt, head) in ("handbench", "hands2017")
 
 
 def _infer_from(pred, gt) -> str:
