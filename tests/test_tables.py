@@ -18,7 +18,7 @@ ROWS = [["A_1", "8.42", "71.2"], ["B & C", "10.00", "50.0"]]
 def test_markdown_and_latex():
     assert render_table(HEADER, ROWS, style="markdown") == (
         "| method | mean (mm) | <= 20 mm (%) |\n"
-        "|---|---:|---:|\n"
+        "|---|---|---|\n"
         "| A_1 | 8.42 | 71.2 |\n"
         "| B & C | 10.00 | 50.0 |"
     )

@@ -44,7 +44,7 @@ def render_table(
     style: str = "text",
     width: int = TEXT_WIDTH,
 ) -> str:
-    """Render a table; the first column is left-aligned (names), the others right-aligned.
+    """Render a table; in text, the first column is left-aligned (names), the others right-aligned.
 
     Args:
         header: (C,) column titles.
@@ -63,7 +63,7 @@ def render_table(
         if len(row) != len(header):
             raise HandbenchError(f"a table row has {len(row)} cells for {len(header)} columns")
     if style == "markdown":
-        lines = ["| " + " | ".join(header) + " |", "|---|" + "---:|" * (len(header) - 1)]
+        lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
         return "\n".join(lines + ["| " + " | ".join(row) + " |" for row in rows])
     if style == "latex":
         body = [" & ".join(_latex(c) for c in row) + r" \\" for row in rows]
