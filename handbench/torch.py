@@ -150,19 +150,29 @@ class StoreDataset(torch.utils.data.Dataset):
     def __getitem__(self, i: int) -> dict:
         return self.__getitems__([i])[0]
 
+    def __iter__(self):
+        # Indices past the end name later epochs (__getitems__), so iteration stops by length.
+        return (self[i] for i in range(len(self)))
+
     def __getitems__(self, indices) -> list[dict]:
-        """The items ``indices`` (a batch: each storage chunk it touches is read once)."""
+        """The items ``indices`` (a batch: each storage chunk it touches is read once).
+
+        An index ``e * len(self) + i`` (``e >= 1``, as :class:`ChunkShuffleSampler` yields them)
+        is item ``i`` of epoch ``e``: the epoch travels with the index, so persistent worker
+        processes, which never see :meth:`set_epoch`, still draw each epoch's own points.
+        """
         indices = np.asarray(indices, dtype=np.int64).reshape(-1)
-        if indices.size and (indices.min() < -len(self) or indices.max() >= len(self)):
+        if indices.size and indices.min() < -len(self):
             raise IndexError(f"index out of range for a dataset of {len(self)} frames")
+        epochs = np.where(indices >= len(self), indices // len(self), self.epoch)
         indices = indices % len(self)
         points_reader, joints_reader = self._reader_pair()
         points = points_reader.take(indices)
         joints = joints_reader.take(indices) if joints_reader is not None else None
         out_p = np.empty((len(indices), self.num_points, 3), dtype=np.float32)
         out_j = None if joints is None else np.empty_like(joints)
-        for k, i in enumerate(indices.tolist()):
-            rng = np.random.default_rng([self.seed, _STREAM_DATASET, self.epoch, i])
+        for k, (i, epoch) in enumerate(zip(indices.tolist(), epochs.tolist(), strict=True)):
+            rng = np.random.default_rng([self.seed, _STREAM_DATASET, epoch, i])
             p = sample_points(points[k], self.num_points, rng)
             j = None if joints is None else joints[k]
             if self.augment:
@@ -276,7 +286,8 @@ class ChunkShuffleSampler(torch.utils.data.Sampler):
         self.num_samples = math.ceil(len(dataset) / self.num_replicas)
 
     def set_epoch(self, epoch: int) -> None:
-        """The order of epoch ``epoch``; also sets the dataset's epoch (fresh points)."""
+        """The order of epoch ``epoch``, whose indices also carry the epoch to the dataset (fresh
+        points and augmentation, in persistent workers too); also sets the dataset's epoch."""
         self.epoch = int(epoch)
         self.dataset.set_epoch(epoch)
 
@@ -289,7 +300,9 @@ class ChunkShuffleSampler(torch.utils.data.Sampler):
         )
         total = self.num_samples * self.num_replicas
         order = np.resize(order, total)  # wraps around, as DistributedSampler pads
-        return iter(order[self.rank : total : self.num_replicas].tolist())
+        order = order[self.rank : total : self.num_replicas]
+        # Epoch e >= 1 as e * F + i (see StoreDataset.__getitems__), for persistent workers.
+        return iter((order + self.epoch * len(self.dataset)).tolist())
 
 
 def _numpy(value) -> np.ndarray:

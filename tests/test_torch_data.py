@@ -92,6 +92,18 @@ def test_workers_and_samplers_give_the_same_items(store_path):
     for i in one:
         np.testing.assert_array_equal(one[i][0], two[i][0])
         assert one[i][2] == two[i][2]
+    # Persistent workers never see the main process's set_epoch: the sampler's indices carry
+    # the epoch, so each epoch still draws its own points, the same as without workers.
+    persistent = loader(ds, batch_size=8, sampler=sampler, num_workers=2, persistent_workers=True)
+    by_epoch = []
+    for epoch in (0, 1):
+        sampler.set_epoch(epoch)
+        by_epoch.append((collect(persistent), collect(loader(ds, batch_size=8, sampler=sampler))))
+    for workers, main in by_epoch:
+        assert all(np.array_equal(workers[i][0], main[i][0]) for i in main)
+    assert not np.array_equal(by_epoch[0][0][5][0], by_epoch[1][0][5][0])
+    sampler.set_epoch(0)
+    assert len(list(ds)) == len(ds)  # plain iteration stops at the end
     # torch's DistributedSampler (two ranks) and ours shard the same items, disjointly.
     for make in (
         lambda r: torch.utils.data.DistributedSampler(ds, num_replicas=2, rank=r, shuffle=True),
