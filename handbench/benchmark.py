@@ -787,25 +787,13 @@ def _device(est) -> str:
 
 def _score_arrays(joints_mm, layout, test_store, label, seen) -> dict:
     """Score predictions given as arrays, as :func:`evaluate_files` scores the written file."""
-    from handbench.core.joints import DATASET_EVAL_LAYOUT, convert_joints, get_layout
-    from handbench.evaluation.report import evaluate_arrays
+    from handbench.evaluation.report import evaluate_predictions
 
-    eval_layout = get_layout(DATASET_EVAL_LAYOUT[test_store.dataset])
-    gt = np.asarray(test_store.joints_mm, dtype=np.float64)
-    if test_store.layout != eval_layout.name:
-        gt = convert_joints(gt, test_store.layout, eval_layout.name)
     # Rounded as the prediction file rounds, so that this equals scoring a written file.
     pred = np.round(np.asarray(joints_mm, dtype=np.float64), 4)
-    if layout != eval_layout.name:
-        pred = convert_joints(pred, layout, eval_layout.name)
-    subjects = np.array(_strings(test_store.subjects), dtype=str)
-    subjects = subjects if np.any(subjects != "") else None
-    result = evaluate_arrays(
-        gt, pred, subjects=subjects, seen_subjects=seen if subjects is not None else None,
-        joint_names=eval_layout.joints,
-    )  # fmt: skip
-    result["label"] = label
-    return result
+    return evaluate_predictions(
+        test_store, test_store.frame_ids, pred, layout=layout, label=label, seen_subjects=seen
+    )
 
 
 def _build_report(
@@ -915,14 +903,28 @@ def segmentation_figure(est, store, path, *, frames: int = SEGMENTATION_FRAMES, 
     parts = np.asarray(est.segment(pts))
     pred = np.asarray(est.predict(pts))
     ids = [_strings(store.frame_ids)[int(i)] for i in picks]
+    layout = getattr(est, "layout_", None)
+    gt = None
+    if getattr(store, "has_joints", True) and layout:
+        from handbench.core.joints import convert_joints
+
+        gt = np.stack([np.asarray(store.joints[int(i)], dtype=np.float64) for i in picks])
+        if store.layout != layout:
+            gt = convert_joints(gt, store.layout, layout)
     plot_segmentation(
         pts,
         parts,
         path,
         joints_norm=pred,
-        layout=getattr(est, "layout_", None),
+        gt_joints_norm=gt,
+        layout=layout,
         titles=[Path(f).name for f in ids],
-        title=f"{est.name}: hand parts from the importance term ({n} points, grey: background)",
+        title=f"{est.name}: hand parts from the importance term, {n} points per test frame, "
+        "seen from the camera after view normalisation (x right, y down)",
+        caption="Each point takes the hand part of the joint it votes for most; grey points "
+        "vote for no joint (importance below 0.1 for every joint). The crop also keeps some "
+        "forearm points: they take the part of the nearest joint they vote for (often the "
+        "wrist's palm or a finger) unless they fall below that threshold.",
     )
     return {"frames": ids, "points": n, "part_fraction": part_fractions(parts)}
 
@@ -1009,7 +1011,10 @@ def _mm(value) -> str:
 
 
 def _frac(value) -> str:
-    return "-" if value is None else f"{100 * value:.1f} %"
+    """A success rate in a table cell, in % (the column header says so)."""
+    from handbench.evaluation.tables import percent
+
+    return percent(value)
 
 
 def _ms(timing: dict | None, n: int) -> str:
@@ -1041,8 +1046,10 @@ def compare(reports, *, points: int | None = None) -> str:
 
     Returns:
         A markdown table: method, estimator, parameters, mean error, seen / unseen (when known),
-        frames within 20 and 40 mm (max-frame), ms/frame, training time; then the test set.
+        frames within 20 and 40 mm (max-frame, %), ms/frame, training time; then the test set.
     """
+    from handbench.evaluation.tables import render_table
+
     items = [_as_report(r) for r in reports]
     if not items:
         raise HandbenchError("compare needs at least one report")
@@ -1050,7 +1057,7 @@ def compare(reports, *, points: int | None = None) -> str:
     header = ["method", "estimator", "parameters", "mean (mm)"]
     if has_groups:
         header += ["seen (mm)", "unseen (mm)"]
-    header += [f"<= {t} mm" for t in WITHIN_MM]
+    header += [f"<= {t} mm (%)" for t in WITHIN_MM]
     header += ["ms/frame", "train (s)"]
     rows = []
     for r in items:
@@ -1068,20 +1075,19 @@ def compare(reports, *, points: int | None = None) -> str:
         row += [_frac(s["within_mm"].get(str(t))) for t in WITHIN_MM]
         row += [f"{_ms(timing, n)} @ {n}", _seconds(timing)]
         rows.append(row)
-    lines = ["| " + " | ".join(header) + " |", "|" + "|".join("---" for _ in header) + "|"]
-    lines += ["| " + " | ".join(row) + " |" for row in rows]
+    lines = [render_table(header, rows, style="markdown"), ""]
     tests = {
         (r["test_store"]["dataset"], r["test_store"]["split"], r["test_store"]["frames"])
         for r in items
     }
     where = "; ".join(f"{d} {s} ({f} frames)" for d, s, f in sorted(tests))
-    lines.append("")
-    lines.append(
-        f"Test set: {where}. <= t mm: frames whose worst joint is within t mm (max-frame)."
-    )
+    notes = [
+        f"Test set: {where}. <= t mm (%): frames whose worst joint is within t mm (max-frame), "
+        "in %."
+    ]
     if len(tests) > 1:
-        lines.append("Warning: the reports were made on different test stores.")
-    return "\n".join(lines) + "\n"
+        notes.append("Warning: the reports were made on different test stores.")
+    return "\n".join(lines + notes) + "\n"
 
 
 def _count(n) -> str:
@@ -1119,7 +1125,10 @@ def render_markdown(report: dict, timing: dict | None = None) -> str:
         "",
     ]
     if ev.get("per_subject") or ev.get("seen_unseen"):
-        lines += ["| group | frames | mean (mm) | <= 20 mm | <= 40 mm |", "|---|---|---|---|---|"]
+        lines += [
+            "| group | frames | mean (mm) | <= 20 mm (%) | <= 40 mm (%) |",
+            "|---|---|---|---|---|",
+        ]
         for group, g in (ev.get("seen_unseen") or {}).items():
             lines.append(_group_row(group, g))
         for subject, g in (ev.get("per_subject") or {}).items():
@@ -1130,7 +1139,7 @@ def render_markdown(report: dict, timing: dict | None = None) -> str:
         lines.append("")
     if len(report["by_points"]) > 1:
         lines += ["### Test-time points (one trained model)", ""]
-        lines += ["| N | mean (mm) | <= 20 mm | <= 40 mm |", "|---|---|---|---|"]
+        lines += ["| N | mean (mm) | <= 20 mm (%) | <= 40 mm (%) |", "|---|---|---|---|"]
         for n, g in report["by_points"].items():
             lines.append(
                 f"| {n} | {_mm(g['mean_error_mm'])} | {_frac(g['within_mm'].get('20'))} | "
@@ -1215,7 +1224,7 @@ def summary_line(result: BenchmarkResult) -> str:
             f" (seen {_mm(s.get('seen_mean_error_mm'))}, unseen "
             f"{_mm(s.get('unseen_mean_error_mm'))})"
         )
-    text += f", {_frac(s['within_mm'].get('20'))} of frames within 20 mm"
+    text += f", {_frac(s['within_mm'].get('20'))} % of frames within 20 mm"
     n = result.report["points"]
     return text + f", {_ms(result.timing, n)} ms/frame at {n} points"
 

@@ -39,7 +39,7 @@ def test_quick_demo_prints_the_table(demo_run):
     assert [r.split("  ")[0] for r in rows] == [m.label for m in QUICK.methods]
     for row in rows:
         cells = row.split()
-        assert float(cells[-8]) > 0  # mean error, mm
+        assert float(cells[-6]) > 0  # mean error, mm
     assert f"submission: {out / 'submission'}" in result.output
     assert "comparison:" in result.output and "plots:" in result.output
 
@@ -99,3 +99,30 @@ def test_demo_refuses_a_foreign_folder(tmp_path, capsys):
     err = capsys.readouterr().err
     assert err.startswith("error: ") and "not written by handbench demo" in err
     assert (tmp_path / "mine.txt").read_text() == "keep"
+
+
+def test_other_settings_do_not_replace_the_results_without_overwrite(demo_run, capsys):
+    out, _ = demo_run
+    before = (out / "reports" / "respel" / "report.json").read_bytes()
+    with pytest.raises(SystemExit) as exc:
+        main(["demo", "--quick", "--out", str(out), "--seed", "2", "-q"])
+    assert exc.value.code == 2
+    err = capsys.readouterr().err
+    assert err == (
+        f"error: --out {out} holds the results of a --quick demo, seed 1 run; this --quick "
+        "demo, seed 2 would replace them: add --overwrite, or choose another --out\n"
+    )
+    assert (out / "reports" / "respel" / "report.json").read_bytes() == before
+
+
+def test_the_table_for_a_paper(demo_run):
+    out, _ = demo_run
+    result = CliRunner().invoke(
+        cli, ["demo", "--quick", "--out", str(out), "--seed", "1", "--table", "latex", "-q"]
+    )
+    assert result.exit_code == 0, result.output
+    lines = result.output.splitlines()
+    # frames, mean, <= 20 and 40 mm, 6 test subjects, seen and unseen, the 21 joints
+    assert lines[0] == r"\begin{tabular}{l" + "r" * (2 + 2 + 6 + 2 + 21) + "}"
+    assert lines[2].startswith(r"method & frames & mean (mm) & $\leq$ 20 mm (\%) &")
+    assert [line.split(" & ")[0] for line in lines[4:7]] == ["ResPEL", "PointNet", "mean pose"]

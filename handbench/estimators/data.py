@@ -360,11 +360,11 @@ def predict_pointset(
     Returns:
         (F, J, 3) float32 joints in the normalised frame.
     """
-    from tqdm.auto import tqdm
+    from handbench.core.progress import progress_bar
 
     total = int(data.points.shape[0])
     out = None
-    with tqdm(total=total, desc="predict", unit="frame", disable=not progress) as bar:
+    with progress_bar(total=total, desc="predict", unit="frame", disable=not progress) as bar:
         for start, pts in iter_frames(
             data, batch_size=batch_size, num_points=num_points, seed=seed
         ):
@@ -541,14 +541,15 @@ class _IndexedArray:
         return out if dtype is None else out.astype(dtype)
 
 
-def training_view(data, *, joints: str = "all"):
+def training_view(data, *, joints: str = "eval"):
     """The PointSet to train on from a store (or any PointSet).
 
     Args:
         data: a PreparedStore or PointSet.
-        joints: ``"all"`` keeps the stored layout; ``"eval"`` converts to the dataset's
-            evaluation layout (NYU: its 14 of 36 joints, as the paper trains); or a layout
-            name.
+        joints: ``"eval"`` (the default, as ``handbench train --joints`` and
+            :class:`handbench.torch.StoreDataset`) converts to the dataset's evaluation layout
+            (NYU: its 14 of 36 joints, as the paper trains); ``"all"`` keeps the stored layout;
+            or a layout name.
 
     Returns:
         ``data`` itself, or a view with only the prepared (``valid``) frames and/or the

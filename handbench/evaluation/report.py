@@ -18,13 +18,19 @@ from handbench.core.joints import DATASET_EVAL_LAYOUT, convert_joints, get_layou
 from handbench.errors import HandbenchError
 from handbench.evaluation import metrics
 from handbench.evaluation.formats import (
+    NYU_TEST_FRAMES,
     GroundTruth,
     align_to_ground_truth,
+    dataset_joint_counts,
+    detect_format,
     infer_layout,
     load_ground_truth,
+    read_bytes,
+    read_header,
     read_joints,
     read_subjects,
 )
+from handbench.evaluation.tables import percent, render_table
 
 #: The thresholds the table reports (max-frame success rate), in mm.
 TABLE_THRESHOLDS_MM = (20, 40)
@@ -137,39 +143,157 @@ def evaluate_files(
     if labels is not None and len(labels) and len(labels) != len(preds):
         raise HandbenchError(f"{len(labels)} --label for {len(preds)} --pred; give one per --pred")
     labels = list(labels) if labels else [Path(p).stem for p in preds]
+    if dataset is None and not _names_dataset(gt):
+        dataset = _infer_from(preds[0], gt)
     truth = load_ground_truth(gt, dataset=dataset, fmt=gt_format, test_list=test_list)
-    dataset = truth.dataset
-    eval_layout = get_layout(DATASET_EVAL_LAYOUT[dataset])
-    gt_joints = _to_layout(truth.joints_mm, truth.layout, eval_layout.name)
-    subjects, seen = _subjects(truth, subjects_file, seen_subjects)
-    subset = _joint_subset(eval_layout, joints)
+    scorer = _Scorer(truth, subjects_file, seen_subjects, joints)
     results = []
     for path, label in zip(preds, labels, strict=True):
-        pred = read_joints(path, fmt=fmt, dataset=dataset)
+        pred = read_joints(path, fmt=fmt, dataset=truth.dataset)
+        results.append(scorer.score(pred, label, path, test_list))
+    return results
+
+
+def evaluate_predictions(
+    gt,
+    frame_ids,
+    joints_mm,
+    *,
+    layout: str,
+    label: str = "predictions",
+    subjects_file=None,
+    seen_subjects: Sequence[str] | None = None,
+    joints: Sequence[str] | None = None,
+) -> dict:
+    """Score in-memory predictions exactly as :func:`evaluate_files` scores a file of them.
+
+    Args:
+        gt: a prepared store (path or opened) or ground-truth file, as for
+            :func:`evaluate_files` (its dataset is the store's / file's).
+        frame_ids: (F,) frame ids of the predictions (joined to the ground truth by id).
+        joints_mm: (F, J, 3) canonical camera mm in joint layout ``layout``.
+        layout: the joint layout name of ``joints_mm`` (converted to the evaluation layout).
+        label, subjects_file, seen_subjects, joints: as for :func:`evaluate_files`.
+
+    Returns:
+        The :func:`evaluate_files` dict (the JSON of ``handbench evaluate``), with
+        ``"pred": None`` and ``"format": "arrays"``.
+    """
+    from handbench.evaluation.formats import JointsFile, id_array
+
+    truth = load_ground_truth(gt)
+    ids = id_array([str(f) for f in np.asarray(frame_ids, dtype=object).reshape(-1)])
+    joints_mm = np.asarray(joints_mm, dtype=np.float64)
+    if joints_mm.ndim != 3 or len(joints_mm) != len(ids):
+        raise HandbenchError(
+            f"joints_mm has shape {joints_mm.shape}; expected ({len(ids)}, J, 3) for "
+            f"{len(ids)} frame ids"
+        )
+    expected = get_layout(layout).num_joints
+    if joints_mm.shape[1] != expected:
+        raise HandbenchError(
+            f"joints_mm has {joints_mm.shape[1]} joints; layout {layout} has {expected}"
+        )
+    pred = JointsFile(label, "arrays", joints_mm, ids, None, {"layout": layout})
+    return _Scorer(truth, subjects_file, seen_subjects, joints).score(pred, label, None, None)
+
+
+class _Scorer:
+    """The ground truth in its evaluation layout, its subjects and joint subset, for scoring
+    one prediction after another against it."""
+
+    def __init__(self, truth: GroundTruth, subjects_file, seen_subjects, joints):
+        self.truth = truth
+        self.eval_layout = get_layout(DATASET_EVAL_LAYOUT[truth.dataset])
+        self.gt_joints = _to_layout(truth.joints_mm, truth.layout, self.eval_layout.name)
+        self.subjects, self.seen = _subjects(truth, subjects_file, seen_subjects)
+        self.subset = _joint_subset(self.eval_layout, joints)
+
+    def score(self, pred, label: str, path, test_list) -> dict:
+        truth, dataset = self.truth, self.truth.dataset
         aligned, info = align_to_ground_truth(truth, pred, test_list=test_list)
-        layout = pred.meta.get("layout") or infer_layout(dataset, aligned.shape[1], path)
-        aligned = _to_layout(aligned, layout, eval_layout.name)
+        layout = pred.meta.get("layout") or infer_layout(dataset, aligned.shape[1], pred.path)
+        aligned = _to_layout(aligned, layout, self.eval_layout.name)
         result = {
             "label": label,
             "pred": path,
             "gt": truth.source,
             "dataset": dataset,
-            "layout": eval_layout.name,
+            "layout": self.eval_layout.name,
             "format": pred.fmt,
             **info,
         }
         result.update(
             evaluate_arrays(
-                gt_joints,
+                self.gt_joints,
                 aligned,
-                subjects=subjects,
-                joint_subset=subset,
-                seen_subjects=seen,
-                joint_names=eval_layout.joints,
+                subjects=self.subjects,
+                joint_subset=self.subset,
+                seen_subjects=self.seen,
+                joint_names=self.eval_layout.joints,
             )
         )
-        results.append(result)
-    return results
+        return result
+
+
+def _names_dataset(gt) -> bool:
+    """Whether the ground truth ``gt`` says its dataset itself (a store, a store-like object,
+    a handbench or HANDS2017 file)."""
+    if gt is None:
+        return False
+    if not isinstance(gt, (str, Path)) or Path(gt).is_dir() or Path(gt).suffix == ".zarr":
+        return True
+    try:
+        with open(gt, "rb") as fh:
+            head = fh.read(1 << 16)  # the first lines tell the format
+    except OSError:
+        return False  # reading it again names the problem
+    return bool(head.strip()) and detect_format(gt, head) in ("handbench", "hands2017")
+
+
+def _infer_from(pred, gt) -> str:
+    # The prediction's header (or the ground-truth file's frame count) names the dataset.
+    try:
+        return infer_dataset(pred)
+    except HandbenchError:
+        if gt is None:
+            raise
+    return infer_dataset(gt)
+
+
+def infer_dataset(path) -> str:
+    """The dataset a prediction or ground-truth file is for, when the file determines it.
+
+    A handbench file names it in its header (``dataset=...``); a submission zip and HANDS2017
+    result lines (``frame\\images\\image_D%08d.png ...``) are HANDS2017's; a community file of
+    number-only lines with NYU's 8,252 test frames of 14 (or 36) joints is NYU's test set.
+
+    Raises:
+        HandbenchError: the file does not determine it; the message lists the datasets whose
+            joint count fits and says to pass ``--dataset``.
+    """
+    data = read_bytes(path)
+    fmt = detect_format(path, data)
+    if fmt == "handbench":
+        return read_header(path, data)["dataset"]
+    if fmt in ("zip", "hands2017"):
+        return "hands2017"
+    if fmt == "npy":
+        raise HandbenchError(
+            f"{path}: a .npy array does not say its dataset; pass --dataset NAME "
+            "(or --gt STORE_OR_FILE)"
+        )
+    lines = [line for line in data.splitlines() if line.strip() and not line.startswith(b"#")]
+    joints, rest = divmod(len(lines[0].split()), 3)
+    if not rest and len(lines) == NYU_TEST_FRAMES and joints in dataset_joint_counts("nyu"):
+        return "nyu"
+    fits = [d for d in sorted(DATASET_EVAL_LAYOUT) if joints in dataset_joint_counts(d)]
+    what = f"{len(lines)} lines of {len(lines[0].split())} numbers, no header"
+    could = f"it could be {' or '.join(fits)}" if fits and not rest else "no dataset fits"
+    raise HandbenchError(
+        f"{path}: cannot tell which dataset it is for ({what}; {could}): "
+        "pass --dataset NAME (or --gt STORE_OR_FILE)"
+    )
 
 
 def _to_layout(joints_mm: np.ndarray, src: str, dst: str) -> np.ndarray:
@@ -227,12 +351,29 @@ def to_json(results: list[dict]) -> str:
     return json.dumps(payload, indent=2)
 
 
-def format_table(results: list[dict]) -> str:
-    """A readable comparison table (one row per method).
+def format_table(
+    results: list[dict], *, style: str = "text", within_mm: Sequence[float] = TABLE_THRESHOLDS_MM
+) -> str:
+    """The comparison table, one row per method (:mod:`handbench.evaluation.tables`).
 
-    Columns: method, frames, mean joint error, fraction of frames whose worst joint is within
-    20 and 40 mm (max-frame), then the mean error per subject and SEEN/UNSEEN when known.
+    Columns: method, frames, mean joint error (mm), the percentage of frames whose worst joint
+    is within each of ``within_mm`` (max-frame), the mean error per subject and SEEN / UNSEEN
+    when known, and for ``markdown`` / ``latex`` (to paste into a paper) the mean error of
+    each joint. A note line under it says what the columns are (a ``%`` comment in LaTeX).
+
+    Args:
+        results: :func:`evaluate_files` dicts.
+        style: ``text`` (wraps at 100 characters), ``markdown`` or ``latex``.
+        within_mm: thresholds (mm) of the success-rate columns; each one of the curves'.
     """
+    first = results[0]
+    thresholds = [float(t) for t in first.get("thresholds_mm", metrics.THRESHOLDS_MM.tolist())]
+    for t in within_mm:
+        if float(t) not in thresholds:
+            raise HandbenchError(
+                f"--within {t:g}: success rates are known at {thresholds[0]:g}..{thresholds[-1]:g}"
+                " mm in steps of 1 mm"
+            )
     groups = []
     for result in results:
         for key in result.get("per_subject", {}):
@@ -241,34 +382,32 @@ def format_table(results: list[dict]) -> str:
         for key in result.get("seen_unseen", {}):
             if key not in groups:
                 groups.append(key)
+    joint_names = list(first.get("joint_names") or range(first["joints"]))
+    per_joint = style != "text"
     header = ["method", "frames", "mean (mm)"]
-    header += [f"<={t} mm" for t in TABLE_THRESHOLDS_MM] + [f"{g} (mm)" for g in groups]
-    rows = [header]
+    header += [f"<= {t:g} mm (%)" for t in within_mm] + [f"{g} (mm)" for g in groups]
+    if per_joint:
+        header += [f"{name} (mm)" for name in joint_names]
+    rows = []
     for result in results:
         within = result["fraction_within"]["max-frame"]
-        thresholds = result.get("thresholds_mm", metrics.THRESHOLDS_MM.tolist())
-        row = [result.get("label", ""), str(result["frames"]), f"{result['mean_error_mm']:.3f}"]
-        for t in TABLE_THRESHOLDS_MM:
-            row.append(f"{within[thresholds.index(t)]:.3f}" if t in thresholds else "-")
+        row = [result.get("label", ""), str(result["frames"]), f"{result['mean_error_mm']:.2f}"]
+        row += [percent(within[thresholds.index(float(t))]) for t in within_mm]
         for group in groups:
             if group.startswith("subject "):
                 summary = result.get("per_subject", {}).get(group[len("subject ") :])
             else:
                 summary = result.get("seen_unseen", {}).get(group)
-            row.append(f"{summary['mean_error_mm']:.3f}" if summary else "-")
+            row.append(f"{summary['mean_error_mm']:.2f}" if summary else "-")
+        if per_joint:
+            errors = result["per_joint_error_mm"]
+            row += [f"{e:.2f}" for e in errors] + ["-"] * (len(joint_names) - len(errors))
         rows.append(row)
-    widths = [max(len(r[i]) for r in rows) for i in range(len(header))]
-    lines = []
-    for k, row in enumerate(rows):
-        cells = [row[0].ljust(widths[0])] + [
-            c.rjust(w) for c, w in zip(row[1:], widths[1:], strict=True)
-        ]
-        lines.append("  ".join(cells).rstrip())
-        if k == 0:
-            lines.append("  ".join("-" * w for w in widths))
-    first = results[0]
     note = (
         f"{first.get('dataset', '')}, {first['joints']} joints ({first.get('layout', '')}); "
-        "<=t mm: fraction of frames whose worst joint is within t mm (max-frame)"
+        "<= t mm (%): frames whose worst joint is within t mm (max-frame), in %"
     )
-    return "\n".join([*lines, note])
+    table = render_table(header, rows, style=style)
+    if style == "latex":
+        return f"{table}\n% {note}"
+    return f"{table}\n\n{note}" if style == "markdown" else f"{table}\n{note}"
