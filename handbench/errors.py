@@ -6,6 +6,19 @@ do. The CLI prints it as ``error: <message>`` and exits with status 2, never wit
 """
 
 
+#: Characters of user-supplied text (a frame name, a token) a message quotes at most: a hostile
+#: file must not turn one error line into megabytes.
+QUOTE_CHARS = 80
+
+
+def quote(text) -> str:
+    """``repr(text)``, cut to :data:`QUOTE_CHARS` characters with the full length said."""
+    text = str(text)
+    if len(text) <= QUOTE_CHARS:
+        return repr(text)
+    return f"{text[:QUOTE_CHARS]!r}... ({len(text)} characters)"
+
+
 class HandbenchError(Exception):
     """An error in the user's input or environment, with a one-line, actionable message."""
 
@@ -30,5 +43,6 @@ class InputFormatError(HandbenchError):
         if line is not None:
             where += f":{line}"
         if frame is not None:
-            where += f" (frame {frame})"
+            shown = str(frame) if len(str(frame)) <= QUOTE_CHARS else quote(frame)
+            where += f" (frame {shown})"
         super().__init__(f"{where}: {message}")

@@ -276,7 +276,7 @@ def test_match_errors_say_how_many_and_which():
     with pytest.raises(
         HandbenchError,
         match=r"1 predicted frames are not in the ground truth.*"
-        r"image_D00000006.png \(line 6\)",
+        r"image_D00000006.png' \(line 6\)",
     ):
         align_to_ground_truth(truth, _jf(_ids(6), _hands(6, 21)))
     ids = _ids(5)
@@ -358,7 +358,7 @@ def test_subjects_and_frame_lists(tmp_path):
         "test/depth_1_0000002.png",
     ]
     lst.write_text("a\nb\na\n")
-    with pytest.raises(InputFormatError, match=r"list.txt:3: frame a is listed again"):
+    with pytest.raises(InputFormatError, match=r"list.txt:3: frame 'a' is listed again"):
         formats.read_frame_list(lst)
 
 

@@ -59,7 +59,7 @@ import numpy as np
 from handbench.core.atomic import atomic_write_text
 from handbench.core.camera import CAMERAS, native_to_canonical, uvd_to_xyz, xyz_to_uvd
 from handbench.core.joints import DATASET_EVAL_LAYOUT, DATASET_LAYOUT, convert_joints, get_layout
-from handbench.errors import HandbenchError, InputFormatError
+from handbench.errors import HandbenchError, InputFormatError, quote
 from handbench.evaluation.metrics import as_str_array
 
 #: Format names accepted by :func:`read_joints` (``auto`` detects one of the others).
@@ -331,7 +331,7 @@ def _to_float(token: str, k: int, path, line: int, frame: str | None) -> float:
     if not np.isfinite(value):
         raise InputFormatError(
             path,
-            f"value {k} is {token!r}; NaN and infinite values are not allowed",
+            f"value {k} is {quote(token)}; NaN and infinite values are not allowed",
             line=line,
             frame=frame,
         )
@@ -602,23 +602,34 @@ def _read_npy(path, data: bytes, allowed_joints) -> JointsFile:
 def read_zip_member(path, name: str, *, max_bytes: int = 4 << 30) -> bytes:
     """The bytes of ``name`` at the root of zip ``path``, with one-line errors.
 
+    ``max_bytes`` bounds what is unpacked by the size the member declares, before reading it
+    (zipfile then refuses data beyond the declared size).
+
     Raises:
-        InputFormatError: not a zip, ``name`` missing, or found only inside a folder (it must be
-            at the zip's root).
+        InputFormatError: not a zip, ``name`` missing, found only inside a folder (it must be
+            at the zip's root), held twice (unzip and servers read the last one), or declaring
+            more than ``max_bytes``.
     """
     try:
         with zipfile.ZipFile(path) as zf:
             infos = [i for i in zf.infolist() if not i.is_dir()]
-            member = next((i for i in infos if i.filename == name), None)
+            same = [i for i in infos if i.filename == name]
+            if len(same) > 1:
+                raise InputFormatError(
+                    path,
+                    f"holds {len(same)} members named {name} (unzip and the server read the last "
+                    "one); write the zip again with one",
+                )
+            member = same[0] if same else None
             if member is None:
                 nested = [i.filename for i in infos if i.filename.rsplit("/", 1)[-1] == name]
                 if nested:
                     raise InputFormatError(
                         path,
-                        f"{name} must be at the zip's root, found {nested[0]!r}; "
+                        f"{name} must be at the zip's root, found {quote(nested[0])}; "
                         f"zip the file itself (cd into the folder, then zip x.zip {name})",
                     )
-                found = ", ".join(repr(i.filename) for i in infos[:5]) or "nothing"
+                found = ", ".join(quote(i.filename) for i in infos[:5]) or "nothing"
                 raise InputFormatError(path, f"holds no {name} at its root (found {found})")
             if member.file_size > max_bytes:
                 raise InputFormatError(
@@ -673,7 +684,7 @@ def read_frame_list(path, dataset: str | None = None) -> np.ndarray:
         if frame_id in seen:
             raise InputFormatError(
                 path,
-                f"frame {frame_id} is listed again (first at line {seen[frame_id]})",
+                f"frame {quote(frame_id)} is listed again (first at line {seen[frame_id]})",
                 line=number,
             )
         seen[frame_id] = number
@@ -707,7 +718,7 @@ def read_subjects(path, dataset: str | None = None) -> dict[str, tuple[str, bool
             raise InputFormatError(path, "expected FRAME_ID SUBJECT [seen|unseen]", line=number)
         frame_id = normalize_frame_id(parts[0], dataset)
         if frame_id in out:
-            raise InputFormatError(path, f"frame {frame_id} is listed twice", line=number)
+            raise InputFormatError(path, f"frame {quote(frame_id)} is listed twice", line=number)
         out[frame_id] = (parts[1], seen)
     if not out:
         raise InputFormatError(path, "lists no frames; expected FRAME_ID SUBJECT [seen|unseen]")
@@ -827,12 +838,12 @@ def write_predictions(path, frame_ids, joints_mm, *, dataset: str, layout: str) 
             or not frame_id.isprintable()  # TAB, newlines, NUL, Unicode separators
         ):
             raise HandbenchError(
-                f"frame id {frame_id!r} cannot be written: ids must be non-empty and printable "
-                "(no TAB, newline or control characters), without surrounding spaces or a "
-                "leading '#'"
+                f"frame id {quote(frame_id)} cannot be written: ids must be non-empty and "
+                "printable (no TAB, newline or control characters), without surrounding spaces "
+                "or a leading '#'"
             )
         if frame_id in seen:
-            raise HandbenchError(f"frame id {frame_id!r} appears twice")
+            raise HandbenchError(f"frame id {quote(frame_id)} appears twice")
         seen.add(frame_id)
     _check_finite(joints_mm, frame_ids)
     header = (
@@ -1140,7 +1151,7 @@ def _check_unique(got: JointsFile) -> dict[str, int]:
         seen_at = f"line {first['line']}" if "line" in first else f"row {index[frame_id]}"
         raise InputFormatError(
             got.path,
-            f"frame {frame_id} appears again (first at {seen_at}); "
+            f"frame {quote(frame_id)} appears again (first at {seen_at}); "
             f"{repeats} repeated frames in all",
             **got.where(row),
         )
@@ -1210,7 +1221,7 @@ def align_to_ground_truth(gt: GroundTruth, pred: JointsFile, *, test_list=None):
         unexplained = [f for f in extra if f not in gt.skipped]
         if unexplained:
             first = ", ".join(
-                f"{f} (line {pred.lines[index[f]]})" if pred.lines is not None else f
+                f"{quote(f)} (line {pred.lines[index[f]]})" if pred.lines is not None else quote(f)
                 for f in unexplained[:3]
             )
             raise HandbenchError(

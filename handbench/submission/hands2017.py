@@ -11,7 +11,8 @@ order (Wrist, TMCP, IMCP, MMCP, RMCP, PMCP, TPIP, TDIP, TTIP, IPIP, ...). The de
 writers do not agree on are the named constants below; docs/hands2017.md lists them.
 
 :func:`check_submission` validates any submission: definite errors (no ``result.txt`` at the
-root, missing / repeated / extra / out-of-order frames, a wrong count of numbers, non-numbers,
+root, two of them or any other member, more bytes than the test set can need, missing /
+repeated / extra / out-of-order frames, a wrong count of numbers, non-numbers,
 NaN or inf) raise :class:`~handbench.errors.InputFormatError`; departures from our UNCONFIRMED
 conventions that other writers use (forward slashes, bare ``image_D...png`` names, a trailing
 TAB, spaces between fields, CRLF line ends) are reported as warnings (errors with ``strict``).
@@ -27,7 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from handbench.core.atomic import atomic_path
-from handbench.errors import HandbenchError, InputFormatError
+from handbench.errors import HandbenchError, InputFormatError, quote
 from handbench.evaluation.formats import (
     FORMATS,
     format_rows,
@@ -43,6 +44,9 @@ TEST_FRAMES = 295_510
 NUM_JOINTS = 21
 #: The member of the zip the server reads; it must be at the zip's root.
 RESULT_NAME = "result.txt"
+#: Bytes of result.txt allowed per expected frame: a line of 63 numbers in Python's repr
+#: (about 1.7 kB) fits; a member declaring more is refused before it is unpacked.
+MAX_BYTES_PER_FRAME = 2048
 
 # --- UNCONFIRMED conventions (docs/hands2017.md) ---------------------------------------------
 #: Frame name of test frame i: Windows separators, as GraphLSTM's and PixelwiseRegression's
@@ -125,12 +129,14 @@ def _indices(names, lines, path) -> np.ndarray:
         index = frame_index(name)
         if index is None:
             raise InputFormatError(
-                path, f"{name!r} is not a test frame name (image_D%08d.png)", line=int(lines[k])
+                path,
+                f"{quote(name)} is not a test frame name (image_D%08d.png)",
+                line=int(lines[k]),
             )
         if index in first_at:
             raise InputFormatError(
                 path,
-                f"frame {name} is listed again (first at line {first_at[index]})",
+                f"frame {quote(name)} is listed again (first at line {first_at[index]})",
                 line=int(lines[k]),
             )
         first_at[index] = int(lines[k])
@@ -227,7 +233,7 @@ def _order_by_index(frame_ids, joints_mm, expected, source) -> np.ndarray:
         index = frame_index(frame_id)
         if index is None:
             raise HandbenchError(
-                f"{source}: frame {frame_id!r} is not a HANDS2017 test frame "
+                f"{source}: frame {quote(frame_id)} is not a HANDS2017 test frame "
                 "(frame/images/image_D%08d.png)"
             )
         if index in row_of:
@@ -319,7 +325,7 @@ def check_submission(
             expected.
     """
     expected = expected_frames(frames=frames, test_list=test_list, bbox_file=bbox_file)
-    data = read_zip_member(path, RESULT_NAME)
+    data = read_zip_member(path, RESULT_NAME, max_bytes=MAX_BYTES_PER_FRAME * len(expected))
     where = f"{path}/{RESULT_NAME}"
     report = CheckReport(str(path), 0)
 
@@ -328,10 +334,15 @@ def check_submission(
             raise InputFormatError(where, message + " (--strict)", line=line)
         report.warnings.append(str(InputFormatError(where, message, line=line)))
 
-    others = [n for n in _zip_names(path) if n != RESULT_NAME and not n.endswith("/")]
+    others = [n for n in _zip_names(path) if n != RESULT_NAME]
     if others:
-        shown = ", ".join(repr(n) for n in others[:3])
-        warn(f"the zip holds other files besides {RESULT_NAME} ({shown})")
+        # The server's reading of other members is unknown: only result.txt is certain.
+        shown = ", ".join(quote(n) for n in others[:3])
+        raise InputFormatError(
+            path,
+            f"holds {len(others)} members besides {RESULT_NAME} ({shown}); zip {RESULT_NAME} "
+            "alone",
+        )
     if not data.strip():
         raise InputFormatError(where, "is empty; expected one line per test frame")
     if b"#" in data:  # '#' appears nowhere in a valid file: look for a comment line only then
@@ -408,7 +419,7 @@ def _check_frames(table, expected: np.ndarray, where: str) -> None:
         if match is None:
             raise InputFormatError(
                 where,
-                rf"frame name {name!r} is not of the form frame\images\image_D%08d.png",
+                f"frame name {quote(name)} is not of the form " r"frame\images\image_D%08d.png",
                 line=line,
             )
         index = int(match.group("index"))

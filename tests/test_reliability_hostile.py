@@ -1,0 +1,87 @@
+"""What a hostile tester found (issue 20), one test per case, through the real command line.
+
+Each test builds the hostile input by hand and asserts the exact outcome: the one-line error
+(and its length), the files left as they were, or the result that is right.
+"""
+
+from __future__ import annotations
+
+import zipfile
+
+import pytest
+
+from handbench.cli import main
+from handbench.submission import hands2017 as h
+
+FRAMES = 6
+
+
+def cli(capsys, *args) -> tuple[int, str, str]:
+    """Run ``handbench ARGS``; (exit status, stdout, stderr)."""
+    with pytest.raises(SystemExit) as exc:
+        main([str(a) for a in args])
+    out, err = capsys.readouterr()
+    return exc.value.code, out, err
+
+
+def one_error_line(err: str, limit: int = 600) -> str:
+    """The single ``error: ...`` line of ``err``, checked to be short."""
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: "), err[:2000]
+    assert len(lines[0]) < limit, len(lines[0])
+    return lines[0]
+
+
+# --- submissions --------------------------------------------------------------------------------
+def result_text(names=None, value="1.5") -> str:
+    names = names or [h.frame_name(i) for i in range(1, FRAMES + 1)]
+    return "".join(n + "\t" + "\t".join([value] * 63) + "\n" for n in names)
+
+
+def write_zip(path, members):
+    with zipfile.ZipFile(path, "w", zipfile.ZIP_DEFLATED) as zf:
+        for name, text in members:
+            zf.writestr(name, text)
+    return path
+
+
+@pytest.mark.filterwarnings("ignore:Duplicate name")
+@pytest.mark.parametrize(
+    ("members", "message"),
+    [
+        # A valid result.txt, then garbage under the same name: unzip and the server read the
+        # second one.
+        ([("result.txt", result_text()), ("result.txt", "garbage\n")], "2 members named"),
+        ([("result.txt", result_text()), ("notes.txt", "hi\n")], "1 members besides"),
+        ([("result.txt", result_text()), ("extra/", "")], "1 members besides"),
+    ],
+)
+def test_submit_check_refuses_duplicate_and_other_members(tmp_path, capsys, members, message):
+    bbox = tmp_path / "BoundingBox.txt"
+    bbox.write_text("".join(f"image_D{i:08d}.png 1 2 3 4\n" for i in range(1, FRAMES + 1)))
+    path = write_zip(tmp_path / "s.zip", members)
+    code, out, err = cli(capsys, "submit", "check", path, "--bbox-file", bbox)
+    assert code == 2 and out == ""
+    assert message in one_error_line(err)
+
+
+def test_a_member_declaring_more_than_the_test_set_can_need_is_refused_unread(tmp_path, capsys):
+    # 30 MB of one frame name deflate to 30 kB; 6 frames need at most 6 x 2048 bytes.
+    bbox = tmp_path / "BoundingBox.txt"
+    bbox.write_text("".join(f"image_D{i:08d}.png 1 2 3 4\n" for i in range(1, FRAMES + 1)))
+    path = write_zip(tmp_path / "bomb.zip", [("result.txt", "A" * 30_000_000 + "\t1\n")])
+    assert path.stat().st_size < 100_000
+    code, _, err = cli(capsys, "submit", "check", path, "--bbox-file", bbox)
+    assert code == 2
+    assert "unpacks to 30000003 bytes" in one_error_line(err)
+
+
+def test_an_error_quotes_at_most_80_characters_of_a_frame_name(tmp_path, capsys):
+    bbox = tmp_path / "BoundingBox.txt"
+    bbox.write_text("".join(f"image_D{i:08d}.png 1 2 3 4\n" for i in range(1, FRAMES + 1)))
+    names = ["x" * 5000] + [h.frame_name(i) for i in range(2, FRAMES + 1)]
+    path = write_zip(tmp_path / "s.zip", [("result.txt", result_text(names))])
+    code, _, err = cli(capsys, "submit", "check", path, "--bbox-file", bbox)
+    assert code == 2
+    line = one_error_line(err, limit=300)
+    assert "'" + "x" * 80 + "'... (5000 characters) is not of the form" in line
