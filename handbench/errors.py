@@ -5,7 +5,6 @@ Every error caused by the user's input (a missing file, a malformed line, a wron
 do. The CLI prints it as ``error: <message>`` and exits with status 2, never with a traceback.
 """
 
-
 #: Characters of user-supplied text (a frame name, a token) a message quotes at most: a hostile
 #: file must not turn one error line into megabytes.
 QUOTE_CHARS = 80

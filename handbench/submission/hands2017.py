@@ -340,8 +340,7 @@ def check_submission(
         shown = ", ".join(quote(n) for n in others[:3])
         raise InputFormatError(
             path,
-            f"holds {len(others)} members besides {RESULT_NAME} ({shown}); zip {RESULT_NAME} "
-            "alone",
+            f"holds {len(others)} members besides {RESULT_NAME} ({shown}); zip {RESULT_NAME} alone",
         )
     if not data.strip():
         raise InputFormatError(where, "is empty; expected one line per test frame")
