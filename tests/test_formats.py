@@ -124,7 +124,7 @@ def test_write_predictions_refuses_bad_arrays(tmp_path):
         write_predictions(path, ["a"], _hands(1, 14), dataset="hands2017", layout="bighand21")
     bad = _hands(2, 21)
     bad[1, 3, 0] = np.nan
-    with pytest.raises(HandbenchError, match="NaN or infinite values in 1 frames"):
+    with pytest.raises(HandbenchError, match="NaN, infinite or absurd values .* in 1 frames"):
         write_predictions(path, ["a", "b"], bad, dataset="hands2017", layout="bighand21")
     with pytest.raises(HandbenchError, match="unknown dataset"):
         write_predictions(path, ["a"], _hands(1, 21), dataset="nope", layout="bighand21")
@@ -181,7 +181,7 @@ def test_npy_arrays(tmp_path):
         read_joints(tmp_path / "bad.npy")
     joints[2, 0, 0] = np.inf
     np.save(tmp_path / "inf.npy", joints)
-    with pytest.raises(InputFormatError, match=r"frame #2 \(0-based\).*NaN or infinite"):
+    with pytest.raises(InputFormatError, match=r"frame #2 \(0-based\).*NaN, infinite or absurd"):
         read_joints(tmp_path / "inf.npy")
     np.save(tmp_path / "obj.npy", np.array([{"a": 1}], dtype=object), allow_pickle=True)
     with pytest.raises(InputFormatError, match=r"not a readable \.npy"):

@@ -64,6 +64,8 @@ def reference_table(data: bytes, name_column=None):
                 raise RefError("token") from None
             if not math.isfinite(value):
                 raise RefError("finite")
+            if abs(value) > formats.MAX_ABS_COORDINATE:  # beyond any sensor's range
+                raise RefError("range")
             row.append(value)
         names.append(name)
         rows.append(row)

@@ -85,3 +85,29 @@ def test_an_error_quotes_at_most_80_characters_of_a_frame_name(tmp_path, capsys)
     assert code == 2
     line = one_error_line(err, limit=300)
     assert "'" + "x" * 80 + "'... (5000 characters) is not of the form" in line
+
+
+# --- absurd coordinates -------------------------------------------------------------------------
+def test_absurd_but_finite_coordinates_are_refused_with_their_line(tmp_path, capsys):
+    gt = tmp_path / "gt.txt"
+    gt.write_text(result_text(value="100.0"))
+    names = [h.frame_name(i) for i in range(1, FRAMES + 1)]
+    pred = tmp_path / "pred.txt"
+    # 63 x 1e154 made the mean error overflow to inf, printed as the non-JSON "Infinity".
+    lines = result_text(value="100.0").splitlines(keepends=True)
+    lines[1] = names[1] + "\t" + "\t".join(["1e154"] * 63) + "\n"
+    pred.write_text("".join(lines))
+    code, out, err = cli(capsys, "evaluate", "--pred", pred, "--gt", gt, "--json")
+    assert code == 2 and out == ""
+    line = one_error_line(err)
+    assert f"{pred}:2" in line and "value 1 is '1e154', beyond +-1e+06" in line
+
+    bbox = tmp_path / "BoundingBox.txt"
+    bbox.write_text("".join(f"image_D{i:08d}.png 1 2 3 4\n" for i in range(1, FRAMES + 1)))
+    huge = write_zip(tmp_path / "s.zip", [("result.txt", result_text(value="1e308"))])
+    code, out, err = cli(capsys, "submit", "check", huge, "--bbox-file", bbox)
+    assert code == 2 and "s.zip/result.txt:1" in one_error_line(err)
+    code, _, err = cli(capsys, "submit", "hands2017", "--pred", pred, "--out", tmp_path / "o.zip",
+                       "--bbox-file", bbox)  # fmt: skip
+    assert code == 2 and f"{pred}:2" in one_error_line(err)
+    assert not (tmp_path / "o.zip").exists()

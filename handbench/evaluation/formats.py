@@ -91,6 +91,9 @@ HANDS2017_TEST_DIR = "frame/images"
 
 #: Blocks of about this many bytes are parsed at once (cut at line ends).
 BLOCK_BYTES = 8 << 20
+#: Largest magnitude a coordinate may have (mm, or pixels for u v): 1 km is far beyond any depth
+#: sensor's range, and keeps every error and mean finite (63 values of 1e154 overflow to inf).
+MAX_ABS_COORDINATE = 1e6
 
 _NYU_TEST_ID = re.compile(r"test/depth_1_(\d{7})\.png")
 
@@ -247,7 +250,7 @@ def _parse_block_fast(block: bytes, expect: _Expect, line_no: int, nlines: int):
         return None
     if values.shape[0] != nlines or not expect.accepts(values.shape[1]):
         return None  # blank lines shifted the rows, or a wrong count: find the line slowly
-    if not np.isfinite(values).all():
+    if not (np.abs(values) <= MAX_ABS_COORDINATE).all():  # also NaN and inf
         return None
     return names, values, np.arange(line_no, line_no + nlines, dtype=np.int64)
 
@@ -332,6 +335,14 @@ def _to_float(token: str, k: int, path, line: int, frame: str | None) -> float:
         raise InputFormatError(
             path,
             f"value {k} is {quote(token)}; NaN and infinite values are not allowed",
+            line=line,
+            frame=frame,
+        )
+    if abs(value) > MAX_ABS_COORDINATE:
+        raise InputFormatError(
+            path,
+            f"value {k} is {quote(token)}, beyond +-{MAX_ABS_COORDINATE:g} (mm or pixels): no "
+            "sensor sees that far; check the file's units",
             line=line,
             frame=frame,
         )
@@ -591,10 +602,13 @@ def _read_npy(path, data: bytes, allowed_joints) -> JointsFile:
         counts = " or ".join(str(j) for j in allowed_joints)
         raise InputFormatError(path, f"has {array.shape[1]} joints, expected {counts}")
     array = array.astype(np.float64)
-    bad = np.flatnonzero(~np.isfinite(array).all(axis=(1, 2)))
+    bad = unusable_frames(array)
     if bad.size:
         raise InputFormatError(
-            path, f"holds NaN or infinite values in {bad.size} frames", frame=f"#{bad[0]} (0-based)"
+            path,
+            f"holds NaN, infinite or absurd values (beyond +-{MAX_ABS_COORDINATE:g} mm) in "
+            f"{bad.size} frames",
+            frame=f"#{bad[0]} (0-based)",
         )
     return JointsFile(str(path), "npy", array)
 
@@ -922,12 +936,20 @@ def format_rows(
     return "".join(parts)
 
 
+def unusable_frames(joints_mm: np.ndarray) -> np.ndarray:
+    """Indices of the frames of ``joints_mm`` (F, ...) holding NaN, inf or a value beyond
+    :data:`MAX_ABS_COORDINATE`."""
+    ok = np.abs(joints_mm) <= MAX_ABS_COORDINATE  # False for NaN too
+    return np.flatnonzero(~ok.reshape(len(joints_mm), -1).all(axis=1))
+
+
 def _check_finite(joints_mm: np.ndarray, frame_ids) -> None:
-    bad = np.flatnonzero(~np.isfinite(joints_mm).all(axis=tuple(range(1, joints_mm.ndim))))
+    bad = unusable_frames(joints_mm)
     if bad.size:
         frame = frame_ids[bad[0]] if frame_ids is not None else f"#{bad[0]} (0-based)"
         raise HandbenchError(
-            f"joints_mm holds NaN or infinite values in {bad.size} frames (first: {frame})"
+            f"joints_mm holds NaN, infinite or absurd values (beyond +-{MAX_ABS_COORDINATE:g} "
+            f"mm) in {bad.size} frames (first: {frame})"
         )
 
 
@@ -1051,6 +1073,13 @@ def load_ground_truth(
         raise HandbenchError(
             f"{truth.source}: {bad.size} of {len(truth.joints_mm)} frames have no ground-truth "
             f"joints (first: {first}); is this split annotated?"
+        )
+    bad = unusable_frames(truth.joints_mm)
+    if bad.size:
+        first = truth.frame_ids[bad[0]] if truth.frame_ids is not None else f"#{bad[0]}"
+        raise HandbenchError(
+            f"{truth.source}: {bad.size} frames have ground-truth joints beyond "
+            f"+-{MAX_ABS_COORDINATE:g} mm (first: {first}); check the annotations"
         )
     return truth
 

@@ -31,11 +31,13 @@ from handbench.core.atomic import atomic_path
 from handbench.errors import HandbenchError, InputFormatError, quote
 from handbench.evaluation.formats import (
     FORMATS,
+    MAX_ABS_COORDINATE,
     format_rows,
     parse_table,
     read_bytes,
     read_joints,
     read_zip_member,
+    unusable_frames,
 )
 
 #: Frames of the official test set (``frame/images/image_D00000001.png`` ... 295510).
@@ -193,11 +195,11 @@ def write_submission(
         ordered = joints_mm
     else:
         ordered = _order_by_index(frame_ids, joints_mm, expected, source)
-    bad = np.flatnonzero(~np.isfinite(ordered).all(axis=(1, 2)))
+    bad = unusable_frames(ordered)
     if bad.size:
         raise HandbenchError(
-            f"{source}: {bad.size} frames hold NaN or infinite values (first: "
-            f"{frame_name(int(expected[bad[0]]))})"
+            f"{source}: {bad.size} frames hold NaN, infinite or absurd values (beyond "
+            f"+-{MAX_ABS_COORDINATE:g} mm; first: {frame_name(int(expected[bad[0]]))})"
         )
     names = [frame_name(int(i)) for i in expected]
     trailing = FIELD_SEPARATOR if TRAILING_SEPARATOR else ""
