@@ -124,7 +124,7 @@ def test_write_predictions_refuses_bad_arrays(tmp_path):
         write_predictions(path, ["a"], _hands(1, 14), dataset="hands2017", layout="bighand21")
     bad = _hands(2, 21)
     bad[1, 3, 0] = np.nan
-    with pytest.raises(HandbenchError, match="NaN, infinite or absurd values .* in 1 frames"):
+    with pytest.raises(HandbenchError, match=r"NaN, infinite or absurd values .* in 1 frames"):
         write_predictions(path, ["a", "b"], bad, dataset="hands2017", layout="bighand21")
     with pytest.raises(HandbenchError, match="unknown dataset"):
         write_predictions(path, ["a"], _hands(1, 21), dataset="nope", layout="bighand21")

@@ -100,7 +100,8 @@ def test_write_from_files_and_the_cli(tmp_path, bbox):
         ),
         (
             lambda ids, j: (ids, np.where(np.arange(6)[:, None, None] == 3, np.nan, j)),
-            r"1 frames hold NaN, infinite or absurd values \(beyond .*; first: frame\\images\\image_D00000004.png\)",
+            r"1 frames hold NaN, infinite or absurd values \(beyond .*; "
+            r"first: frame\\images\\image_D00000004.png\)",
         ),
         (lambda ids, j: (ids, j[:, :20]), r"frames have 20 joints .* needs 21 joints"),
         (
