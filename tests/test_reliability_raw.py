@@ -273,3 +273,63 @@ def test_a_frame_annotated_twice_is_named_then_skipped_once(tree, tmp_path, caps
     assert [s["frame_id"] for s in store.skipped] == ["training/images/image_D00000002.png"]
     assert "annotated twice" in store.skipped[0]["reason"]
     assert len(store) == 6 and store.attrs["num_valid"] == 5
+
+
+# --- special files and lying headers (issue 20) ---------------------------------------------------
+@pytest.mark.parametrize("dataset", ["hands2017", "nyu"])
+def test_a_fifo_where_a_depth_image_should_be_is_named_not_waited_on(dataset, tree, tmp_path,
+                                                                     capsys):  # fmt: skip
+    import os
+
+    root = tree(dataset)
+    image = first_train_image(dataset, root)
+    image.unlink()
+    os.mkfifo(image)  # no writer: a plain open() would block forever
+    out = tmp_path / "s.zarr"
+    line = prepare_error(capsys, *args_for(dataset, root, out))
+    assert str(image) in line and "is a FIFO, not a regular file" in line, line
+    prepare_ok(*args_for(dataset, root, out), "--on-error", "skip")
+    store = open_prepared(out)
+    assert len(store.skipped) == 1 and "FIFO" in store.skipped[0]["reason"]
+
+
+def test_a_fifo_joint_data_mat_is_one_line(tree, tmp_path, capsys):
+    import os
+
+    root = tree("nyu")
+    mat = root / "train/joint_data.mat"
+    mat.unlink()
+    os.mkfifo(mat)
+    line = prepare_error(capsys, *args_for("nyu", root, tmp_path / "s.zarr"))
+    assert str(mat) in line and "FIFO" in line, line
+
+
+def test_a_v73_joint_data_mat_declaring_a_huge_shape_is_refused_before_reading(tree, tmp_path,
+                                                                               capsys):  # fmt: skip
+    import h5py
+
+    root = tree("nyu")
+    mat = root / "train/joint_data.mat"
+    mat.unlink()
+    # MATLAB v7.3: HDF5 behind a 512-byte user block whose header says version 2.0 ("IM").
+    with h5py.File(mat, "w", userblock_size=512) as fh:
+        # (3, 2e8, 36, 3) in MATLAB's order is stored reversed; chunked and never written, so
+        # the file stays small while it declares 1.5e10 doubles (124 GB).
+        fh.create_dataset("joint_xyz", shape=(3, 36, 200_000_000, 3), dtype="f8",
+                          chunks=(1, 1, 1024, 3))  # fmt: skip
+    with open(mat, "r+b") as fh:
+        fh.write(b"MATLAB 7.3 MAT-file".ljust(124) + b"\x00\x02IM")
+    assert mat.stat().st_size < 10_000
+    line = prepare_error(capsys, *args_for("nyu", root, tmp_path / "s.zarr"))
+    assert str(mat) in line and "declares shape (3, 200000000, 36, 3)" in line, line
+
+
+@pytest.mark.parametrize("dataset", ["hands2017", "bighand", "fhad"])
+def test_a_byte_order_mark_before_the_annotations_is_accepted(dataset, tree, tmp_path):
+    root = tree(dataset)
+    ann = _annotation(dataset, root)
+    ann.write_bytes(b"\xef\xbb\xbf" + ann.read_bytes())  # as Windows editors save UTF-8
+    out = tmp_path / "s.zarr"
+    extra = ["-O", "test_subjects=3"] if dataset == "bighand" else []
+    prepare_ok(*args_for(dataset, root, out), *extra)
+    assert open_prepared(out).skipped == []

@@ -1,15 +1,56 @@
-"""Atomic file output: a reader never sees a half-written file.
+"""Atomic file output: a reader never sees a half-written file; and input that never blocks.
 
 Write to a temporary sibling, fsync, then ``os.replace`` over the target (atomic on POSIX and
-Windows within one file system).
+Windows within one file system). Read through :func:`open_regular`, which refuses a FIFO, a
+device or a socket where a file is expected instead of waiting on it forever.
 """
 
 from __future__ import annotations
 
 import contextlib
 import os
+import stat
 import tempfile
 from pathlib import Path
+
+#: What :func:`open_regular` calls a file that is not a regular one.
+_SPECIAL_KINDS = {
+    stat.S_IFIFO: "a FIFO",
+    stat.S_IFCHR: "a character device",
+    stat.S_IFBLK: "a block device",
+    stat.S_IFSOCK: "a socket",
+    stat.S_IFDIR: "a folder",
+}
+
+
+class NotRegularFile(OSError):
+    """:func:`open_regular` met a FIFO, device, socket or folder; ``str(exc)`` says which."""
+
+
+def open_regular(path: str | os.PathLike) -> int:
+    """Open ``path`` for reading and return the descriptor, never blocking on it.
+
+    The open itself does not wait (``O_NONBLOCK``: a FIFO without a writer would block a plain
+    open), and anything but a regular file is refused with :class:`NotRegularFile`.
+
+    Raises:
+        OSError: as ``os.open`` (missing file, permissions), or :class:`NotRegularFile`.
+    """
+    fd = os.open(path, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0))
+    mode = os.fstat(fd).st_mode
+    if not stat.S_ISREG(mode):
+        os.close(fd)
+        kind = _SPECIAL_KINDS.get(stat.S_IFMT(mode), "not a regular file")
+        raise NotRegularFile(f"is {kind}, not a regular file")
+    with contextlib.suppress(AttributeError):  # not on Windows, where O_NONBLOCK does not exist
+        os.set_blocking(fd, True)
+    return fd
+
+
+def read_regular(path: str | os.PathLike) -> bytes:
+    """The bytes of the regular file ``path`` (see :func:`open_regular`)."""
+    with open(open_regular(path), "rb") as fh:
+        return fh.read()
 
 
 @contextlib.contextmanager
@@ -33,6 +74,39 @@ def atomic_path(path: str | os.PathLike, suffix: str = ""):
         with contextlib.suppress(FileNotFoundError):
             os.unlink(tmp)
         raise
+
+
+#: ``renameat2`` flag: exchange the two paths (Linux 3.15+, glibc 2.28+).
+_RENAME_EXCHANGE = 2
+_AT_FDCWD = -100
+
+
+def exchange_paths(a: str | os.PathLike, b: str | os.PathLike) -> None:
+    """Swap what the paths ``a`` and ``b`` name (two folders, say) in one atomic step.
+
+    Uses Linux's ``renameat2(RENAME_EXCHANGE)``: at every moment each name holds one of the two
+    whole trees. Where that call is missing (other systems, old kernels or file systems that
+    refuse it) it falls back to three renames, and a kill between them can leave ``b``'s old
+    content under a temporary name ``.B.exchange-PID`` beside it (documented in
+    docs/reliability.md).
+    """
+    import ctypes
+    import errno
+
+    a, b = Path(a), Path(b)
+    libc = ctypes.CDLL(None, use_errno=True)
+    renameat2 = getattr(libc, "renameat2", None)
+    if renameat2 is not None:
+        done = renameat2(_AT_FDCWD, os.fsencode(a), _AT_FDCWD, os.fsencode(b), _RENAME_EXCHANGE)
+        if done == 0:
+            return
+        err = ctypes.get_errno()
+        if err not in (errno.ENOSYS, errno.EINVAL, errno.ENOTSUP):
+            raise OSError(err, os.strerror(err), str(b))
+    parked = b.parent / f".{b.name}.exchange-{os.getpid()}"
+    os.rename(b, parked)
+    os.rename(a, b)
+    os.rename(parked, a)
 
 
 def _current_umask() -> int:

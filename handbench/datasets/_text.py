@@ -24,6 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
+from handbench.core.atomic import NotRegularFile, open_regular, read_regular
 from handbench.datasets.base import FrameRecord
 from handbench.errors import HandbenchError, InputFormatError
 
@@ -136,7 +137,8 @@ def split_name(line: str) -> tuple[str, str]:
 
 def _read_lines(path: Path) -> list[str]:
     try:
-        with open(path, encoding="utf-8", errors="strict", newline=None) as fh:
+        # utf-8-sig: a byte-order mark (Windows editors write one) is not part of the first name.
+        with open(open_regular(path), encoding="utf-8-sig", errors="strict", newline=None) as fh:
             # Universal newlines turn \r\n and \r into \n; split on that only, not as
             # str.splitlines does also on \f, \v, \x1c-\x1e, \x85 and \u2028: line numbers
             # in messages must be the ones an editor shows.
@@ -144,6 +146,8 @@ def _read_lines(path: Path) -> list[str]:
     except UnicodeDecodeError as exc:
         msg = f"not a text file ({exc.reason}); expected one frame per line"
         raise InputFormatError(path, msg) from None
+    except NotRegularFile as exc:
+        raise InputFormatError(path, f"{exc}; expected the text file of annotations") from None
     except OSError as exc:
         raise HandbenchError(f"cannot read {path}: {exc.strerror or exc}") from None
 
@@ -317,7 +321,7 @@ def read_png(
         if img is not None:
             return img
     try:
-        fd = os.open(path, os.O_RDONLY)  # a missing file: our message, not OpenCV's warning
+        fd = open_regular(path)  # a missing file: our message, not OpenCV's warning
         try:
             signature = os.read(fd, len(PNG_SIGNATURE))
         finally:
@@ -387,7 +391,7 @@ def decode_top_rows(
 
     path = Path(path)
     try:
-        data = path.read_bytes()
+        data = read_regular(path)
     except OSError as exc:
         raise _read_error(path, exc) from None
     _check_png_chunks(path, data)
@@ -446,6 +450,8 @@ def _check_png_chunks(path: Path, data: bytes) -> None:
 def _read_error(path: Path, exc: OSError) -> InputFormatError:
     if isinstance(exc, FileNotFoundError):
         return InputFormatError(path, "depth image not found")
+    if isinstance(exc, NotRegularFile):
+        return InputFormatError(path, f"{exc}; expected a depth image")
     return InputFormatError(path, f"cannot read depth image: {exc.strerror or exc}")
 
 
@@ -454,7 +460,7 @@ def _decode_bytes(path: Path) -> np.ndarray:
     import cv2
 
     try:
-        data = path.read_bytes()
+        data = read_regular(path)
     except OSError as exc:
         raise _read_error(path, exc) from None
     # A complete PNG ends with the IEND chunk: length 0, "IEND", CRC (12 bytes).

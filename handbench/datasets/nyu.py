@@ -19,6 +19,7 @@ subject), frames 2441-8252 subject 2, a smaller hand for which several pipelines
 
 from __future__ import annotations
 
+import math
 import os
 import re
 from collections.abc import Iterator
@@ -26,6 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
+from handbench.core.atomic import NotRegularFile, open_regular
 from handbench.core.camera import CAMERAS, native_to_canonical
 from handbench.core.joints import NYU14, NYU36
 from handbench.datasets._text import (
@@ -135,18 +137,28 @@ def load_joint_xyz(mat_path: Path) -> np.ndarray:
     # A damaged file (truncated, empty, garbage) can make scipy or h5py fail with almost any
     # exception (IndexError, struct.error, zlib.error, KeyError ...): all mean "unreadable".
     try:
-        try:
-            mat = scipy.io.loadmat(str(mat_path), variable_names=["joint_xyz"])
-            xyz = mat.get("joint_xyz")
-        except NotImplementedError:  # MATLAB v7.3 = HDF5: arrays are stored with axes reversed
-            import h5py
+        with open(open_regular(mat_path), "rb") as fh:  # a FIFO would block scipy and h5py
+            size = os.fstat(fh.fileno()).st_size
+            try:
+                shapes = {n: s for n, s, _ in scipy.io.whosmat(fh)}
+                _check_declared(mat_path, shapes.get("joint_xyz"), size)
+                fh.seek(0)
+                xyz = scipy.io.loadmat(fh, variable_names=["joint_xyz"]).get("joint_xyz")
+            except NotImplementedError:  # MATLAB v7.3 = HDF5: arrays stored with axes reversed
+                import h5py
 
-            with h5py.File(mat_path, "r") as fh:
-                xyz = np.asarray(fh["joint_xyz"]).transpose() if "joint_xyz" in fh else None
+                fh.seek(0)
+                with h5py.File(fh, "r") as h5:
+                    found = h5.get("joint_xyz")
+                    shape = getattr(found, "shape", None)
+                    _check_declared(mat_path, shape and shape[::-1], size)
+                    xyz = None if shape is None else np.asarray(found).transpose()
         if xyz is not None:
             xyz = np.asarray(xyz, dtype=np.float64)
-    except MemoryError:
+    except (MemoryError, InputFormatError):
         raise
+    except NotRegularFile as exc:
+        raise InputFormatError(mat_path, f"{exc}; expected NYU's joint_data.mat") from None
     except Exception as exc:
         detail = f"{type(exc).__name__}: {exc}".splitlines()[0] if str(exc) else type(exc).__name__
         raise InputFormatError(
@@ -162,10 +174,29 @@ def load_joint_xyz(mat_path: Path) -> np.ndarray:
     return xyz
 
 
+#: Most bytes of joint_xyz a joint_data.mat may declare per byte of file: zlib (MATLAB's
+#: compression) packs at most 1032:1, so a header declaring more lies about the data.
+MAX_UNPACK_RATIO = 1032
+
+
+def _check_declared(mat_path: Path, shape, file_bytes: int) -> None:
+    """Refuse a ``joint_xyz`` whose declared shape needs more bytes than the file can hold
+    (checked before the array is read, so a lying header costs no memory)."""
+    if shape is None or len(shape) != 4:
+        return  # missing or of another rank: the caller's shape check says so
+    declared = 8 * math.prod(int(d) for d in shape)  # float64
+    if declared > MAX_UNPACK_RATIO * file_bytes + (1 << 20):
+        raise InputFormatError(
+            mat_path,
+            f"joint_xyz declares shape {tuple(int(d) for d in shape)} ({declared / 1e9:.3g} GB), "
+            f"more than a {file_bytes}-byte file can hold; the file is damaged: re-extract it",
+        )
+
+
 def _check_tree(root: Path, split: str) -> Path:
     folder = root / split
     missing = []
-    if not (folder / ANNOTATION_FILE).is_file():
+    if not (folder / ANNOTATION_FILE).exists():  # a FIFO or device: load_joint_xyz names it
         missing.append(f"{split}/{ANNOTATION_FILE}")
     if not folder.is_dir() or not any(_DEPTH_RE.match(e.name) for e in os.scandir(folder)):
         missing.append(f"{split}/depth_1_*.png")

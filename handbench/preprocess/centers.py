@@ -19,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
+from handbench.core.atomic import read_regular
 from handbench.core.camera import Intrinsics, native_to_canonical
 from handbench.errors import HandbenchError, InputFormatError
 
@@ -49,8 +50,9 @@ def read_centers(
     if len(set(frame_ids)) != len(frame_ids):
         raise HandbenchError(f"read_centers({path}): the frame ids given are not unique")
     try:
-        text = path.read_text(encoding="utf-8", errors="replace")
-    except OSError as exc:
+        # utf-8-sig: a byte-order mark is not part of the first line's number.
+        text = read_regular(path).decode("utf-8-sig", errors="replace")
+    except OSError as exc:  # also a FIFO or device (NotRegularFile), which would block
         raise HandbenchError(f"cannot read centre file {path}: {exc.strerror or exc}") from None
     # Lines end at \n, \r\n or \r only (str.splitlines also splits at \f, \v, \x1c ...,
     # which would miscount the lines an editor shows).
