@@ -111,3 +111,46 @@ def test_absurd_but_finite_coordinates_are_refused_with_their_line(tmp_path, cap
                        "--bbox-file", bbox)  # fmt: skip
     assert code == 2 and f"{pred}:2" in one_error_line(err)
     assert not (tmp_path / "o.zip").exists()
+
+
+# --- unclear messages ---------------------------------------------------------------------------
+@pytest.mark.parametrize("marked", ["gt", "pred", "handbench pred"])
+def test_a_byte_order_mark_is_accepted_in_prediction_and_ground_truth_files(tmp_path, capsys,
+                                                                            marked):  # fmt: skip
+    import json
+
+    import numpy as np
+
+    from handbench.evaluation.formats import write_predictions
+
+    bom = b"\xef\xbb\xbf"
+    gt, pred = tmp_path / "gt.txt", tmp_path / "pred.txt"
+    gt.write_text(result_text(value="100.0"))
+    if marked == "handbench pred":
+        ids = [f"frame/images/image_D{i:08d}.png" for i in range(1, FRAMES + 1)]
+        write_predictions(pred, ids, np.full((FRAMES, 21, 3), 101.0), dataset="hands2017",
+                          layout="bighand21")  # fmt: skip
+    else:
+        pred.write_text(result_text(value="101.0"))
+    path = gt if marked == "gt" else pred
+    path.write_bytes(bom + path.read_bytes())  # the mark was taken for part of the first name
+    code, out, err = cli(capsys, "evaluate", "--pred", pred, "--gt", gt, "--json")
+    assert code == 0, err
+    assert json.loads(out)["frames"] == FRAMES
+
+
+def test_backslash_ids_in_handbench_files_are_normalised_as_in_hands2017_files(tmp_path):
+    from handbench.evaluation.formats import read_joints, write_predictions
+
+    path = tmp_path / "p.txt"
+    write_predictions(path, ["training\\images\\a.png"], [[[1.0, 2.0, 300.0]] * 21],
+                      dataset="hands2017", layout="bighand21")  # fmt: skip
+    assert read_joints(path).frame_ids.tolist() == ["training/images/a.png"]
+
+
+def test_a_joint_given_twice_is_refused(tmp_path, capsys):
+    gt = tmp_path / "gt.txt"
+    gt.write_text(result_text(value="100.0"))
+    code, _, err = cli(capsys, "evaluate", "--pred", gt, "--gt", gt, "--joints", "0,0")
+    assert code == 2
+    assert "--joints: '0' names joint 0 (Wrist) again; give each joint once" in one_error_line(err)

@@ -56,7 +56,7 @@ from pathlib import Path
 
 import numpy as np
 
-from handbench.core.atomic import atomic_write_text
+from handbench.core.atomic import NotRegularFile, atomic_write_text, open_regular, read_regular
 from handbench.core.camera import CAMERAS, native_to_canonical, uvd_to_xyz, xyz_to_uvd
 from handbench.core.joints import DATASET_EVAL_LAYOUT, DATASET_LAYOUT, convert_joints, get_layout
 from handbench.errors import HandbenchError, InputFormatError, quote
@@ -89,6 +89,8 @@ NYU_TEST_FRAMES = 8252
 #: Folder of HANDS2017 test frames; bare ``image_D%08d.png`` names are taken to live there.
 HANDS2017_TEST_DIR = "frame/images"
 
+#: The UTF-8 byte-order mark some editors put at the start of a text file.
+UTF8_BOM = b"\xef\xbb\xbf"
 #: Blocks of about this many bytes are parsed at once (cut at line ends).
 BLOCK_BYTES = 8 << 20
 #: Largest magnitude a coordinate may have (mm, or pixels for u v): 1 km is far beyond any depth
@@ -381,16 +383,20 @@ class JointsFile:
 
 
 def read_bytes(path) -> bytes:
-    """The bytes of ``path``, or a one-line error when it is missing, a folder or empty."""
+    """The bytes of ``path``, or a one-line error when it is missing, a folder, not a regular
+    file (a FIFO would block) or empty. A UTF-8 byte-order mark at the start is dropped."""
     path = Path(path)
     if not path.exists():
         raise InputFormatError(path, "no such file")
     if path.is_dir():
         raise InputFormatError(path, "is a folder, expected a file")
     try:
-        data = path.read_bytes()
+        data = read_regular(path)
+    except NotRegularFile as exc:
+        raise InputFormatError(path, f"{exc}; expected a file") from None
     except OSError as exc:
         raise InputFormatError(path, f"cannot be read: {exc.strerror or exc}") from None
+    data = data.removeprefix(UTF8_BOM)  # Windows editors write one; it is not the first name
     if not data or data.isspace():
         raise InputFormatError(path, "is empty; expected one line per frame")
     return data
@@ -533,7 +539,8 @@ def _read_handbench(path, data: bytes, dataset) -> JointsFile:
         first_line=first_line,
     )
     joints = _frames(table, path).reshape(len(table.values), layout.num_joints, 3)
-    return JointsFile(str(path), "handbench", joints, id_array(table.names), table.lines, meta)
+    ids = id_array(normalize_frame_ids(table.names))  # backslashes: as in HANDS2017 files
+    return JointsFile(str(path), "handbench", joints, ids, table.lines, meta)
 
 
 def _parse_header(path, data: bytes) -> tuple[dict, int, int]:
@@ -625,7 +632,7 @@ def read_zip_member(path, name: str, *, max_bytes: int = 4 << 30) -> bytes:
             more than ``max_bytes``.
     """
     try:
-        with zipfile.ZipFile(path) as zf:
+        with open(open_regular(path), "rb") as fh, zipfile.ZipFile(fh) as zf:
             infos = [i for i in zf.infolist() if not i.is_dir()]
             same = [i for i in infos if i.filename == name]
             if len(same) > 1:
@@ -656,6 +663,8 @@ def read_zip_member(path, name: str, *, max_bytes: int = 4 << 30) -> bytes:
         raise
     except FileNotFoundError:
         raise InputFormatError(path, "no such file") from None
+    except NotRegularFile as exc:
+        raise InputFormatError(path, f"{exc}; expected a zip file") from None
     except Exception as exc:  # BadZipFile, zlib.error, EOFError, NotImplementedError, ...
         raise InputFormatError(path, f"is not a readable zip file ({exc})") from None
 

@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from handbench.core.joints import DATASET_EVAL_LAYOUT, convert_joints, get_layout
-from handbench.errors import HandbenchError
+from handbench.errors import HandbenchError, quote
 from handbench.evaluation import metrics
 from handbench.evaluation.formats import (
     GroundTruth,
@@ -182,14 +182,20 @@ def _joint_subset(layout, joints) -> list[int] | None:
     subset = []
     for name in joints:
         if name in layout.joints:
-            subset.append(layout.index(name))
+            index = layout.index(name)
         elif name.isdigit() and int(name) < layout.num_joints:
-            subset.append(int(name))
+            index = int(name)
         else:
             raise HandbenchError(
-                f"--joints: {name!r} is not a joint of {layout.name} "
+                f"--joints: {quote(name)} is not a joint of {layout.name} "
                 f"(joints: {', '.join(layout.joints)}; or 0-based indices)"
             )
+        if index in subset:  # it would weigh twice in every mean
+            raise HandbenchError(
+                f"--joints: {quote(name)} names joint {index} ({layout.joints[index]}) again; "
+                "give each joint once"
+            )
+        subset.append(index)
     return subset
 
 
