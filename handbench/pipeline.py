@@ -59,9 +59,10 @@ from pathlib import Path
 import numpy as np
 
 from handbench import __version__
+from handbench.core.atomic import exchange_paths
 from handbench.core.camera import Intrinsics
 from handbench.datasets.base import CorpusSpec, FrameRecord
-from handbench.errors import HandbenchError, InputFormatError
+from handbench.errors import HandbenchError, InputFormatError, quote
 from handbench.preprocess.crop import (
     CENTER_SOURCES,
     FAST_CROP_DTYPES,
@@ -786,6 +787,17 @@ def _check_output(out: Path, records: Sequence[FrameRecord]) -> None:
             )
 
 
+def _image_stats(records: Sequence[FrameRecord]) -> np.ndarray:
+    """(F, 2) int64 size and modification time (ns) of each frame's depth image, -1 where it
+    cannot be read: cheap, and it changes when an image is replaced."""
+    out = np.full((len(records), 2), -1, np.int64)
+    for k, record in enumerate(records):
+        with contextlib.suppress(OSError, ValueError):
+            info = os.stat(record.depth_path)
+            out[k] = info.st_size, info.st_mtime_ns
+    return out
+
+
 def _inputs_hash(records, centers, spec: CorpusSpec) -> str:
     """SHA-256 (16 hex) of everything the records and centres contribute to the store."""
     h = hashlib.sha256()
@@ -904,31 +916,66 @@ def _differences(stored: dict, config: PrepareConfig) -> str:
     return ", ".join(diffs) or "same options, other handbench version"
 
 
-def _check_existing(out: Path, attrs: dict, config: PrepareConfig, inputs_hash: str) -> None:
-    """An existing store must match the requested configuration and inputs."""
+def _check_existing(
+    out: Path,
+    attrs: dict,
+    config: PrepareConfig,
+    inputs_hash: str,
+    image_stats: np.ndarray,
+    remedy: str,
+) -> None:
+    """An existing store must be whole and match the requested configuration and inputs, the
+    depth image files included; ``remedy`` is what the messages tell the user to do."""
+    damage = st.damage(out)
+    if damage:
+        raise HandbenchError(f"{out}: the store is damaged ({damage}); {remedy}")
     if attrs.get("config_hash") != config.hash():
         raise HandbenchError(
             f"{out} was prepared with a different configuration "
-            f"({_differences(attrs.get('config', {}), config)}); rerun with --overwrite to "
-            "replace it, or choose another --out"
+            f"({_differences(attrs.get('config', {}), config)}); {remedy}, or choose another "
+            "--out"
         )
     if attrs.get("inputs_hash") != inputs_hash:
         raise HandbenchError(
             f"{out} was prepared from different input frames (annotations, frame list or "
-            "centres changed); rerun with --overwrite to replace it, or choose another --out"
+            f"centres changed); {remedy}, or choose another --out"
+        )
+    changed = st.changed_images(out, image_stats)
+    if changed is not None:
+        raise HandbenchError(
+            f"{out}: the depth image of frame {quote(changed)} changed (size or modification "
+            f"time) since the store was {'prepared' if attrs.get('complete') else 'started'}; "
+            f"{remedy}"
         )
     if attrs.get("complete"):
         return
     if attrs.get("version") != __version__:
         raise HandbenchError(
             f"{out} was started by handbench {attrs.get('version')}, this is {__version__}; "
-            "rerun with --overwrite to prepare it again with this version"
+            f"{remedy} with this version"
         )
     if attrs.get("sampler") != SAMPLER:
         raise HandbenchError(
             f"{out} was started by an earlier handbench that sampled points with another "
-            "generator; rerun with --overwrite to prepare it again with this version"
+            f"generator; {remedy} with this version"
         )
+
+
+def _staging(out: Path) -> Path:
+    """Where ``--overwrite`` builds the successor of the store ``out`` (the rerun of an
+    interrupted ``--overwrite`` resumes it there)."""
+    return out.parent / f".{out.name}.overwrite"
+
+
+def _swap_in(staging: Path, out: Path) -> Path:
+    """Put the complete store ``staging`` in the place of ``out`` in one step, then delete the
+    old store (first moved to a name no run reads, so a kill while deleting leaves no half
+    store under a name a rerun trusts). Returns ``out``."""
+    exchange_paths(staging, out)
+    doomed = out.parent / f".{out.name}.removing-{os.getpid()}"
+    os.rename(staging, doomed)
+    shutil.rmtree(doomed, ignore_errors=True)
+    return out
 
 
 def _create_atomically(out: Path, **create_args) -> dict:
@@ -945,7 +992,14 @@ def _create_atomically(out: Path, **create_args) -> dict:
             shutil.rmtree(stale, ignore_errors=True)
     tmp = out.parent / f".{out.name}.creating-{os.getpid()}"
     shutil.rmtree(tmp, ignore_errors=True)
-    st.create_store(tmp, **create_args)
+    try:
+        st.create_store(tmp, **create_args)
+    except OSError as exc:  # disk full, read-only: nothing is left behind
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise HandbenchError(
+            f"cannot create the store {out}: {exc.strerror or exc}; fix this and rerun the "
+            "same command"
+        ) from None
     try:
         os.rename(tmp, out)  # atomic; replaces an empty folder, fails on a non-empty one
     except OSError:
@@ -1055,6 +1109,12 @@ def prepare_store(
     centers = _validate_records(records, spec, config, centers_mm)
     _check_output(out, records)
     inputs_hash = _inputs_hash(records, centers, spec)
+    image_stats = _image_stats(records)
+    remedy = (
+        "rerun with --overwrite to replace it"
+        if shard is None
+        else f"delete {out} once, then start the shards again"  # --overwrite is refused
+    )
     job = _Job(
         str(out),
         spec.load_depth,
@@ -1073,13 +1133,25 @@ def prepare_store(
     else:
         main = StoreLock(out, shared=True).acquire()
         locks = [main, StoreLock(out, f"shard-{shard[0]}-of-{shard[1]}.lock").acquire()]
+    stack = contextlib.ExitStack()
     try:
-        stack = contextlib.ExitStack()
+        for stale in out.parent.glob(f".{out.name}.removing-*"):
+            shutil.rmtree(stale, ignore_errors=True)  # an old store a killed _swap_in deleted
         attrs = st.read_store_attrs(out)
+        target = out
         if attrs is not None and overwrite:
-            _say(progress, f"overwriting {out}")
-            shutil.rmtree(out)
-            attrs = None
+            # The old store stays whole until its successor is complete (_swap_in).
+            target = _staging(out)
+            _say(progress, f"overwriting {out} (building {target.name} beside it)")
+            attrs = st.read_store_attrs(target)
+            try:
+                if attrs is not None:
+                    _check_existing(target, attrs, config, inputs_hash, image_stats, remedy)
+            except HandbenchError:  # an earlier --overwrite with other options: start again
+                attrs = None
+            if attrs is None:
+                shutil.rmtree(target, ignore_errors=True)
+            job = dataclasses.replace(job, store=str(target))
         pool = None
         if attrs is None:
             # A new store: its worker processes start (fork, import, initialise) while it is
@@ -1088,19 +1160,22 @@ def prepare_store(
             if workers > 1 and new_chunks > 1:
                 pool = stack.enter_context(_start_pool(job, min(workers, new_chunks)))
             attrs = _create_atomically(
-                out,
+                target,
                 frame_ids=[r.frame_id for r in records],
                 subjects=[r.subject for r in records],
+                image_stats=image_stats,
                 num_points=config.num_points,
                 num_joints=spec.layout.num_joints,
                 attrs=_store_attrs(records, spec, config, inputs_hash),
                 chunk_frames=chunk_frames,
             )
-        _check_existing(out, attrs, config, inputs_hash)
+        _check_existing(target, attrs, config, inputs_hash, image_stats, remedy)
         if attrs.get("complete"):
+            if target != out:
+                return _swap_in(target, out)
             _say(progress, f"already prepared: {out} (use --overwrite to redo it)")
             return out
-        group = st._open_group(out, mode="r+")
+        group = st._open_group(target, mode="r+")
         chunk = int(group.attrs["chunk_frames"])
         num_chunks = -(-len(records) // chunk)
         mine = _chunks_of_shard(num_chunks, shard)
@@ -1115,7 +1190,8 @@ def prepare_store(
                 job, group, records, centers, todo, chunk, workers, progress, total, remaining, pool
             )
         if shard is None:
-            return _finalize(out, group)
+            _finalize(target, group)
+            return out if target == out else _swap_in(target, out)
         _say(
             progress,
             f"shard {shard[0]}/{shard[1]} of {out} done; finalise once every shard has finished",

@@ -533,7 +533,9 @@ def test_an_incomplete_store_begun_by_an_earlier_handbench_is_not_resumed(
     zarr.open_group(str(out), mode="r+").update_attributes({attr: older})
     with pytest.raises(HandbenchError, match=message) as err:
         run(records, out, shard=(0, 2))
-    assert "--overwrite" in str(err.value)
+    # --overwrite is refused together with shards: the way out is to delete the store once.
+    assert f"delete {out} once, then start the shards again" in str(err.value)
+    assert "--overwrite" not in str(err.value)
     # A complete store is never resumed: what began it does not matter.
     done = run(records, tmp_path / "done.zarr")
     zarr.open_group(str(done), mode="r+").update_attributes({attr: older})

@@ -1,7 +1,9 @@
 """Determinism: the same command with the same seed writes the same bytes.
 
-Compared file by file, excluding nothing: ``handbench synth`` trees; ``handbench prepare``
-stores (one worker and two, and a run seconds later: a store holds no time stamp);
+Compared file by file, excluding nothing but, between two raw trees written apart, the raw
+images' modification times a store records (``image_stat``): ``handbench synth`` trees;
+``handbench prepare`` stores (one worker and two, and a run seconds later: a store holds no
+time stamp of its own);
 trained model folders; prediction files; ``handbench evaluate --json`` output. Library-level
 versions: tests/test_synth_writers.py (any number of workers), tests/test_pipeline.py
 (workers, shards, resume: array for array), tests/test_training.py (same seed, same weights).
@@ -31,10 +33,15 @@ def tree_bytes(root: Path) -> dict[str, bytes]:
     return {p.relative_to(root).as_posix(): p.read_bytes() for p in root.rglob("*") if p.is_file()}
 
 
-def assert_same_tree(a: Path, b: Path) -> None:
+def assert_same_tree(a: Path, b: Path, *, except_image_times: bool = False) -> None:
+    """Every file equal; with ``except_image_times``, a store's ``image_stat`` chunks may differ
+    (they hold the raw images' modification times, which a second synth run changes)."""
     fa, fb = tree_bytes(a), tree_bytes(b)
     assert fa.keys() == fb.keys()
-    assert sorted(k for k in fa if fa[k] != fb[k]) == []
+    differ = sorted(k for k in fa if fa[k] != fb[k])
+    if except_image_times:
+        differ = [k for k in differ if not k.startswith("image_stat/c/")]
+    assert differ == []
     assert len(fa) > 5
 
 
@@ -74,7 +81,7 @@ def test_prepare_same_command_same_bytes(stores):
         name = f"hands2017-{split}.zarr"
         assert_same_tree(stores / "one" / name, stores / "again" / name)
         # The raw root is not in the store: the same frames elsewhere give the same bytes.
-        assert_same_tree(stores / "one" / name, stores / "copy" / name)
+        assert_same_tree(stores / "one" / name, stores / "copy" / name, except_image_times=True)
 
 
 def test_prepare_any_number_of_workers_same_bytes(raws, tmp_path):

@@ -31,7 +31,7 @@ CHUNK = 8
 POINTS = 32
 ARRAYS = ("frame_id", "subject", "points", "joints", "joints_mm", "rotation", "center_mm",
           "ref_center_mm", "center_source", "num_cropped", "valid", "skip_reason",
-          "done")  # fmt: skip
+          "image_stat", "done")  # fmt: skip
 ENV = {
     **os.environ,
     "HANDBENCH_CHUNK_FRAMES": str(CHUNK),
@@ -74,6 +74,23 @@ KILLER_BODY = textwrap.dedent(
         pipeline._AFTER_WRITE_HOOK = lambda c: kill() if c == n else None
     elif mode == "finalize":  # every chunk done, the store not yet marked complete
         pipeline._finalize = lambda out, group: kill()
+    elif mode == "exchange":  # --overwrite: the new store swapped in, the old not yet deleted
+        real_exchange = pipeline.exchange_paths
+        def exchange(a, b):
+            real_exchange(a, b)
+            kill()
+        pipeline.exchange_paths = exchange
+    elif mode == "removing":  # --overwrite: killed half-way through deleting the old store
+        import shutil
+        real_rmtree = shutil.rmtree
+        def rmtree(path, *args, **kwargs):
+            if ".removing-" in str(path):
+                for k, f in enumerate(sorted(p.path for p in os.scandir(path) if p.is_dir())):
+                    if k % 2:
+                        real_rmtree(f)
+                kill()
+            real_rmtree(path, *args, **kwargs)
+        shutil.rmtree = rmtree
     elif mode == "checkpoint":  # training: killed right after the checkpoint of epoch n
         from handbench.estimators import training
         real_ckpt = training._write_checkpoint
@@ -332,6 +349,79 @@ def test_a_finished_store_is_left_alone_by_a_rerun(raw, reference, tmp_path):
     proc = handbench(*prepare_args(raw, reference)[:-1])  # without -q: the message is shown
     assert "already prepared" in proc.stderr
     assert {p: p.stat().st_mtime_ns for p in reference.rglob("*")} == before
+
+
+# --- --overwrite and changed inputs (issue 20) ---------------------------------------------------
+
+
+@pytest.mark.parametrize("mode, n", [("hook", 2), ("finalize", 0), ("exchange", 0),
+                                     ("removing", 0)], ids=str)  # fmt: skip
+def test_prepare_overwrite_killed_at_any_point_loses_neither_store(raw, reference, tmp_path,
+                                                                   mode, n):  # fmt: skip
+    """The old store stays whole (and usable) until its successor is complete; the rerun of
+    the same --overwrite command finishes the new one and leaves nothing beside it."""
+    import shutil
+
+    out = tmp_path / "s.zarr"
+    shutil.copytree(reference, out)
+    args = prepare_args(raw, out, "--overwrite", "--seed", 3)
+    killed(tmp_path, mode, n, *args)
+    if mode in ("hook", "finalize"):  # the old store is untouched and reads as before
+        assert_same_store(reference, out)
+        assert "frames     40 (40 prepared" in handbench("info", out).stdout
+    else:  # the new store is in place, whole
+        assert open_prepared(out).config["seed"] == 3
+    handbench(*args)
+    store = open_prepared(out)
+    assert store.config["seed"] == 3 and len(store) == FRAMES
+    assert sorted(p.name for p in tmp_path.iterdir() if "s.zarr" in p.name) == [
+        ".s.zarr.lock", "s.zarr"]  # fmt: skip
+    handbench(*prepare_args(raw, out, "--seed", 3))  # a plain rerun: already prepared
+
+
+def test_a_damaged_store_is_one_line_and_overwrite_replaces_it(raw, reference, tmp_path):
+    import shutil
+
+    out = tmp_path / "s.zarr"
+    shutil.copytree(reference, out)
+    shutil.rmtree(out / "valid")  # as an interrupted deletion by an earlier handbench left it
+    for args in (["info", out], prepare_args(raw, out), ["train", "--data", out, "--out",
+                 tmp_path / "m", *TRAIN]):  # fmt: skip
+        proc = handbench(*args, check=False)
+        assert proc.returncode == 2 and "Traceback" not in proc.stderr, proc.stderr
+        assert f"{out}: the store is damaged (its array valid is missing)" in proc.stderr
+    handbench(*prepare_args(raw, out, "--overwrite"))
+    assert_same_store(reference, out)
+
+
+def test_a_depth_image_changed_between_kill_and_resume_or_after_the_store_is_refused(raw, tmp_path):
+    import shutil
+
+    root = tmp_path / "raw"
+    shutil.copytree(raw, root)  # copy2: the images keep their modification times
+    out = tmp_path / "s.zarr"
+    args = prepare_args(root, out)
+    killed(tmp_path, "hook", 2, *args)
+    import cv2
+
+    image = root / "training/images/image_D00000003.png"  # in chunk 0, which is done
+    other = root / "training/images/image_D00000004.png"
+    # The same depths in another encoding: only the file's size and time tell it changed.
+    depth = cv2.imread(str(image), cv2.IMREAD_UNCHANGED)
+    assert cv2.imwrite(str(image), depth, [cv2.IMWRITE_PNG_COMPRESSION, 0])
+    proc = handbench(*args, check=False)
+    assert proc.returncode == 2, proc.stderr
+    assert proc.stderr.strip() == (
+        f"error: {out}: the depth image of frame 'training/images/image_D00000003.png' changed "
+        "(size or modification time) since the store was started; rerun with --overwrite to "
+        "replace it"
+    )
+    handbench(*args, "--overwrite")
+    handbench(*args)  # unchanged since: already prepared
+    os.utime(other, ns=(1, 1))  # replaced by an older file, as `cp -p` or `mv` would
+    proc = handbench(*args, check=False)
+    assert proc.returncode == 2 and "image_D00000004.png' changed" in proc.stderr
+    assert "since the store was prepared" in proc.stderr
 
 
 # --- concurrency --------------------------------------------------------------------------------

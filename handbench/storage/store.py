@@ -19,6 +19,9 @@ with ``chunk_frames`` frames per chunk, 256 by default)::
       valid         (F,)        bool     the frame was prepared
       skip_reason   (F,)        string   why not ("" for valid frames)
       done          (C,)        bool     chunk c written (one file per chunk; see pipeline)
+      image_stat    (F, 2)      int64    size (bytes) and modification time (ns) of each depth
+                                          image when the store was started, -1 if unreadable:
+                                          a rerun refuses images that changed since
 
 The normalised frame: ``x_norm = (x_mm - c) @ R.T / NORM_SCALE_MM`` and back
 ``x_mm = (x_norm * NORM_SCALE_MM) @ R + c`` (:meth:`PreparedStore.to_camera`). For a skipped
@@ -31,7 +34,8 @@ Group attributes: ``handbench_store`` (format number), ``complete``, ``version``
 :class:`handbench.pipeline.PrepareConfig` as a dict), ``config_hash``, ``inputs_hash``,
 ``chunk_frames``, ``center_source_names``, and once complete ``num_valid``, ``skipped``
 (a list of ``{"frame_id", "reason"}``). No time stamps: the same command writes the same bytes
-(:func:`store_summary` reports the modification time of the store's ``zarr.json`` instead).
+(:func:`store_summary` reports the modification time of the store's ``zarr.json`` instead),
+except ``image_stat``, which records the raw files' own times.
 """
 
 from __future__ import annotations
@@ -110,6 +114,7 @@ def create_store(
     num_points: int,
     num_joints: int,
     attrs: dict,
+    image_stats: np.ndarray | None = None,
     chunk_frames: int = DEFAULT_CHUNK_FRAMES,
 ):
     """Create an empty (incomplete) store with its frame list; returns the zarr group.
@@ -117,6 +122,7 @@ def create_store(
     Args:
         path: the store folder (must not exist or be empty).
         frame_ids, subjects: (F,) per frame.
+        image_stats: (F, 2) int64 ``image_stat`` (see the module notes); None: all -1.
         num_points, num_joints: P and J.
         attrs: group attributes (``complete`` is set to False here).
         chunk_frames: frames per chunk.
@@ -152,6 +158,12 @@ def create_store(
             name, shape=(num_frames,), chunks=(chunk_frames,), dtype=str, compressors=text_codec
         )
         arr[:] = np.asarray(list(values), dtype=np.dtypes.StringDType())
+    stat = group.create_array(
+        "image_stat", shape=(num_frames, 2), chunks=(chunk_frames, 2), dtype="int64",
+        fill_value=-1, compressors=text_codec,
+    )  # fmt: skip
+    if image_stats is not None and num_frames:
+        stat[:] = np.asarray(image_stats, dtype=np.int64)
     group.create_array("done", shape=(num_chunks,), chunks=(1,), dtype=bool, fill_value=False)
     # One metadata write (attrs.update would rewrite zarr.json once per key).
     group.update_attributes({**attrs, "complete": False, "chunk_frames": chunk_frames})
@@ -186,6 +198,31 @@ def write_frames(targets: dict, start: int, arrays: dict[str, np.ndarray]) -> No
 def mark_done(group, chunk: int) -> None:
     """Record that chunk ``chunk`` is fully written (its own file: safe across processes)."""
     group["done"][chunk] = True
+
+
+def damage(path: str | Path) -> str | None:
+    """What is missing from the store at ``path`` (an array a kill while deleting it, or a
+    user, removed), or None when every array is there."""
+    for name in (*FRAME_ARRAYS, *ID_ARRAYS, "done"):
+        if not (Path(path) / name / "zarr.json").is_file():
+            return f"its array {name} is missing"
+    return None
+
+
+def changed_images(path: str | Path, image_stats: np.ndarray) -> str | None:
+    """The id of the first frame whose ``image_stats`` row differs from the store's
+    ``image_stat`` (its depth image was replaced, changed or removed), else None.
+
+    A store written before handbench recorded the images has no ``image_stat``: None.
+    """
+    if not (Path(path) / "image_stat" / "zarr.json").is_file():
+        return None
+    group = _open_group(Path(path), mode="r")
+    stored = np.asarray(group["image_stat"][:])
+    if stored.shape != image_stats.shape:
+        return str(group["frame_id"][0]) if len(stored) else None
+    differs = np.flatnonzero((stored != image_stats).any(axis=1))
+    return str(group["frame_id"][int(differs[0])]) if differs.size else None
 
 
 def done_chunks(group) -> np.ndarray:
@@ -458,6 +495,11 @@ def open_prepared(path: str | Path, *, allow_incomplete: bool = False) -> Prepar
         raise HandbenchError(
             f"{path}: the store is incomplete (preparation was interrupted, or shards were not "
             "finalised); rerun the same handbench prepare command to finish it"
+        )
+    broken = damage(path)
+    if broken:
+        raise HandbenchError(
+            f"{path}: the store is damaged ({broken}); prepare it again with --overwrite"
         )
     return PreparedStore(path, _open_group(path, mode="r"))
 
