@@ -707,16 +707,20 @@ def _load(job: _Job, record: FrameRecord, rows: int | None = None) -> np.ndarray
 
 
 class StoreLock:
-    """A non-blocking ``flock`` on a file next to the store (released when the process dies).
+    """A non-blocking ``flock`` on a file next to an output (released when the process dies).
 
-    Lock files sit beside the store (``.NAME.lock`` ...) rather than inside it, so that
-    ``--overwrite`` can delete the store while holding the lock.
+    Lock files sit beside the output (``.NAME.lock`` ...) rather than inside it, so that
+    ``--overwrite`` can replace the output while holding the lock. Stores and model folders
+    (``handbench train``, ``command="train"``) are locked this way.
     """
 
-    def __init__(self, store: Path, suffix: str = "lock", *, shared: bool = False):
+    def __init__(
+        self, store: Path, suffix: str = "lock", *, shared: bool = False, command: str = "prepare"
+    ):
         self.path = store.parent / f".{store.name}.{suffix}"
         self.store = store
         self.shared = shared
+        self.command = command
         self._fh = None
 
     def acquire(self, *, blocking: bool = False) -> StoreLock:
@@ -734,8 +738,8 @@ class StoreLock:
             pid = fh.read().strip() or "?"
             fh.close()
             raise HandbenchError(
-                f"another handbench prepare (pid {pid}) is writing {self.store}; wait for it to "
-                "finish, or stop it and rerun this command to resume"
+                f"another handbench {self.command} (pid {pid}) is writing {self.store}; wait for "
+                "it to finish, or stop it and rerun this command to resume"
             ) from None
         fh.seek(0)
         fh.truncate()

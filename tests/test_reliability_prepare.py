@@ -91,6 +91,16 @@ KILLER_BODY = textwrap.dedent(
                 kill()
             real_rmtree(path, *args, **kwargs)
         shutil.rmtree = rmtree
+    elif mode in ("interrupt", "train-hold"):  # training: Ctrl-C in, or held at, epoch n
+        from handbench.estimators import training
+        real_epoch = training._train_epoch
+        def epoch_(est, model, opt, train, plan, cfg, epoch, *args):
+            if mode == "interrupt" and epoch == n:
+                raise KeyboardInterrupt
+            while mode == "train-hold" and not os.path.exists(os.environ["RELEASE"]):
+                time.sleep(0.01)
+            return real_epoch(est, model, opt, train, plan, cfg, epoch, *args)
+        training._train_epoch = epoch_
     elif mode == "checkpoint":  # training: killed right after the checkpoint of epoch n
         from handbench.estimators import training
         real_ckpt = training._write_checkpoint
@@ -479,11 +489,12 @@ def _weights(model: Path) -> dict:
     return torch.load(model / "weights.pt", map_location="cpu", weights_only=True)
 
 
-def test_train_killed_after_a_checkpoint_resumes_to_the_same_weights(reference, tmp_path, capsys):
+def test_train_killed_after_a_checkpoint_resumes_to_the_same_weights(
+    reference, trained, tmp_path, capsys
+):
     import torch
 
-    full = tmp_path / "full"
-    handbench("train", "--data", reference, "--out", full, *TRAIN)
+    full = trained["seed1"]
     part = tmp_path / "part"
     args = ["train", "--data", reference, "--out", part, *TRAIN]
     killed(tmp_path, "checkpoint", 1, *args)
@@ -503,3 +514,114 @@ def test_train_killed_after_a_checkpoint_resumes_to_the_same_weights(reference, 
     assert all(torch.equal(a[k], b[k]) for k in a)
     log = (part / "train_log.jsonl").read_text().splitlines()
     assert [line.count('"epoch"') for line in log] == [1, 1]  # one line per epoch
+
+
+# --- train into an existing model, and two trains (issue 20) -------------------------------------
+
+
+def _model_files(model: Path) -> dict[str, bytes]:
+    return {p.name: p.read_bytes() for p in model.iterdir()}
+
+
+@pytest.fixture(scope="module")
+def trained(reference, tmp_path_factory) -> dict[str, Path]:
+    """A finished model (seed 1) and the same training with seed 2, for --overwrite to hit."""
+    base = tmp_path_factory.mktemp("models")
+    handbench("train", "--data", reference, "--out", base / "seed1", *TRAIN)
+    handbench("train", "--data", reference, "--out", base / "seed2", *TRAIN, "--seed", 2)
+    return {"seed1": base / "seed1", "seed2": base / "seed2"}
+
+
+def in_process(capsys, *args) -> tuple[int, str]:
+    """``handbench ARGS`` in this process (no torch import to wait for): (status, stderr)."""
+    from handbench.cli import main
+
+    with pytest.raises(SystemExit) as exc:
+        main([str(a) for a in args])
+    return exc.value.code, capsys.readouterr().err
+
+
+def test_train_overwrite_leaves_the_old_model_until_the_new_one_is_saved(
+    reference, trained, tmp_path, capsys
+):
+    import shutil
+
+    model = tmp_path / "model"
+    shutil.copytree(trained["seed2"], model)
+    (model / "notes.txt").write_text("mine")  # a user's file beside the model: never touched
+    old = _model_files(model)
+    args = ["train", "--data", reference, "--out", model, *TRAIN, "--overwrite"]
+    for bad, message in [
+        (["--data", tmp_path / "typo.zarr"], "no such prepared store"),
+        (["--set", "lr=-1"], "learning rates must be positive"),
+        (["--val", tmp_path / "typo.zarr"], "no such prepared store"),
+    ]:
+        code, err = in_process(capsys, *args, *bad)
+        assert code == 2 and message in err, err
+        assert _model_files(model) == old
+    ctrl_c = subprocess.run(
+        [sys.executable, str(_killer(tmp_path)), "interrupt", "0", *map(str, args)],
+        capture_output=True, text=True, env=ENV, timeout=120,
+    )  # fmt: skip
+    assert ctrl_c.returncode == 130 and f"the model in {model} is unchanged" in ctrl_c.stderr
+    assert _model_files(model) == old
+    killed(tmp_path, "checkpoint", 1, *args)  # SIGKILL after epoch 1 of 2
+    assert _model_files(model) == old
+    handbench(*args, "--resume")  # continues the --overwrite run, then replaces the model
+    new = _model_files(model)
+    assert new["notes.txt"] == b"mine"
+    assert new["weights.pt"] == (trained["seed1"] / "weights.pt").read_bytes()
+    assert not (tmp_path / ".model.overwrite").exists()
+
+
+def _killer(tmp_path: Path) -> Path:
+    script = tmp_path / "killer.py"
+    script.write_text(KILLER)
+    return script
+
+
+def test_a_second_train_into_the_same_model_folder_is_refused_while_the_first_runs(
+    reference, trained, tmp_path
+):
+    model, release = tmp_path / "model", tmp_path / "release"
+    args = ["train", "--data", reference, "--out", model, *TRAIN]
+    first = subprocess.Popen(
+        [sys.executable, str(_killer(tmp_path)), "train-hold", "0", *map(str, args)],
+        env={**ENV, "RELEASE": str(release)}, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+        text=True,
+    )  # fmt: skip
+    try:
+        deadline = time.monotonic() + 60
+        while not (tmp_path / ".model.lock").exists() or not model.exists():
+            assert first.poll() is None and time.monotonic() < deadline
+            time.sleep(0.01)
+        for extra in ([], ["--overwrite"], ["--resume"]):
+            second = handbench(*args, *extra, check=False)
+            assert second.returncode == 2 and second.stderr.strip() == (
+                f"error: another handbench train (pid {first.pid}) is writing {model}; wait for "
+                "it to finish, or stop it and rerun this command to resume"
+            )
+        release.touch()
+        _, err = first.communicate(timeout=120)
+    finally:
+        if first.poll() is None:
+            first.kill()
+            first.wait()
+    assert first.returncode == 0, err
+    assert (model / "weights.pt").read_bytes() == (trained["seed1"] / "weights.pt").read_bytes()
+
+
+def test_train_resume_with_other_data_is_refused(reference, raw, tmp_path, capsys):
+    part = tmp_path / "part"
+    args = ["train", "--data", reference, "--out", part, *TRAIN]
+    killed(tmp_path, "checkpoint", 1, *args)
+    other = tmp_path / "other.zarr"  # the same frames prepared otherwise
+    assert in_process(capsys, *prepare_args(raw, other, "--seed", 9))[0] == 0
+    code, err = in_process(capsys, "train", "--data", other, "--out", part, *TRAIN, "--resume")
+    assert code == 2, err
+    assert (
+        f"{part / 'checkpoint.pt'}: the checkpoint was trained on other data (store_config_hash"
+        in err
+    )
+    assert "resume with the same --data and --joints, or train into a new --out" in err
+    assert not (part / "estimator.json").exists()

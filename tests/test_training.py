@@ -93,7 +93,7 @@ def test_checkpoint_is_weights_only_and_written_each_epoch(fake, tmp_path):
     tiny(epochs=3).fit(fake, checkpoint_dir=tmp_path, on_epoch_end=after)
     assert seen == [1, 2, 3]
     doc = torch.load(tmp_path / T.CHECKPOINT_FILE, weights_only=True)
-    assert set(doc) == {"format", "epoch", "model", "optimizer", "rng", "params", "history"}
+    assert set(doc) == {"format", "epoch", "model", "optimizer", "rng", "params", "history", "data"}
     assert json.loads(doc["params"])["width"] == 8
     log = (tmp_path / T.LOG_FILE).read_text().splitlines()
     assert [json.loads(line)["epoch"] for line in log] == [1, 2, 3]
@@ -387,3 +387,17 @@ def test_fit_leaves_the_global_torch_rng_alone(fake):
     torch.manual_seed(123)
     tiny(epochs=1).fit(fake)
     torch.testing.assert_close(torch.rand(3), expected)
+
+
+def test_resume_with_another_joint_count_is_refused_before_loading(tmp_path):
+    """--joints all after --joints eval (NYU: 36 after 14) ended in a state_dict traceback."""
+    fourteen = make_fake_pointset(frames=8, points=40, joints=14, seed=1)
+    with pytest.raises(KeyboardInterrupt):
+
+        def stop(epoch, record):
+            raise KeyboardInterrupt
+
+        tiny().fit(fourteen, checkpoint_dir=tmp_path, on_epoch_end=stop)
+    thirty_six = make_fake_pointset(frames=8, points=40, joints=36, seed=1)
+    with pytest.raises(HandbenchError, match=r"trained on other data \(.*num_joints 14 -> 36"):
+        tiny().fit(thirty_six, checkpoint_dir=tmp_path, resume=True)

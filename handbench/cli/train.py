@@ -9,9 +9,11 @@ trains or predicts.
 
 from __future__ import annotations
 
+import contextlib
 import inspect
 import json
 import os
+import shutil
 import sys
 from pathlib import Path
 
@@ -126,11 +128,9 @@ def _open_store(path):
 
 
 def _check_model_dir(out: Path, *, resume: bool, overwrite: bool) -> None:
-    if overwrite:
-        for name in MODEL_FILES:
-            (out / name).unlink(missing_ok=True)
-        return
-    if resume:
+    if out.exists() and not out.is_dir():
+        raise HandbenchError(f"{out} exists and is not a folder; choose another --out")
+    if overwrite or resume:
         return
     if (out / "estimator.json").exists():
         raise HandbenchError(
@@ -142,6 +142,30 @@ def _check_model_dir(out: Path, *, resume: bool, overwrite: bool) -> None:
             f"{out} holds an unfinished training run: add --resume to continue it, or "
             "--overwrite to start again"
         )
+
+
+def _staging(out: Path) -> Path:
+    """Where ``train --overwrite`` trains (checkpoints included, so ``--overwrite --resume``
+    continues there): the model in ``out`` stays as it is until the new one is saved."""
+    return out.parent / f".{out.name}.overwrite"
+
+
+def _replace_model(staging: Path, out: Path) -> None:
+    """Move the finished model in ``staging`` into ``out``, replacing handbench's files only.
+
+    ``out/estimator.json`` goes first and comes back last, so at no moment is ``out`` a model
+    made of old and new files (a kill in between leaves a folder without ``estimator.json``,
+    which no command takes for a model, and the new model whole in ``staging``).
+    """
+    out.mkdir(parents=True, exist_ok=True)
+    (out / MODEL_FILES[0]).unlink(missing_ok=True)
+    for name in MODEL_FILES[1:]:
+        if (staging / name).exists():
+            os.replace(staging / name, out / name)
+        else:  # the old model's file that the new one does not have (e.g. mean_pose.npy)
+            (out / name).unlink(missing_ok=True)
+    os.replace(staging / MODEL_FILES[0], out / MODEL_FILES[0])
+    shutil.rmtree(staging, ignore_errors=True)
 
 
 # --- train ------------------------------------------------------------------------------------
@@ -227,7 +251,6 @@ def train(
     """
     from handbench.estimators import make_estimator
     from handbench.estimators.base import set_torch_threads
-    from handbench.estimators.data import training_view
 
     params, recipe_doc = {}, None
     if recipe is not None:
@@ -262,6 +285,21 @@ def train(
     set_torch_threads(est, threads)
     joints = joints or "eval"
 
+    is_main = int(os.environ.get("RANK", 0)) == 0  # under torchrun only rank 0 reports and saves
+    with contextlib.ExitStack() as stack:
+        if is_main:  # one writer per model folder, from the first check to the last file
+            from handbench.pipeline import StoreLock
+
+            stack.enter_context(StoreLock(out, command="train").acquire())
+        _train(est, name, preset, joints, data_path, val_path, recipe, out, resume, overwrite,
+               quiet, is_main)  # fmt: skip
+
+
+def _train(est, name, preset, joints, data_path, val_path, recipe, out, resume, overwrite,
+           quiet, is_main):  # fmt: skip
+    """The body of ``train`` once the model folder is locked: check, open, fit, save."""
+    from handbench.estimators.data import training_view
+
     _check_model_dir(out, resume=resume, overwrite=overwrite)
     store = _open_store(data_path)
     if not getattr(store, "has_joints", True):
@@ -274,11 +312,13 @@ def train(
             raise HandbenchError(f"{val_path}: the validation store has no ground truth")
         val_set = training_view(val_store, joints=joints)
 
-    fit_kwargs = {"checkpoint_dir": out, "resume": resume, "progress": not quiet}
+    work = _staging(out) if overwrite else out
+    if overwrite and not resume and is_main:
+        shutil.rmtree(work, ignore_errors=True)  # an earlier --overwrite's run: start again
+    fit_kwargs = {"checkpoint_dir": work, "resume": resume, "progress": not quiet}
     accepted = inspect.signature(est.fit).parameters
     fit_kwargs = {k: v for k, v in fit_kwargs.items() if k in accepted}
-    out.mkdir(parents=True, exist_ok=True)
-    is_main = int(os.environ.get("RANK", 0)) == 0  # under torchrun only rank 0 reports and saves
+    work.mkdir(parents=True, exist_ok=True)
     if is_main:
         click.echo(
             f"training {name}{f' ({preset})' if preset else ''} on {len(train_set)} frames of "
@@ -289,7 +329,8 @@ def train(
         est.fit(train_set, val_set, **fit_kwargs)
     except KeyboardInterrupt:
         hint = " with --resume" if "checkpoint_dir" in fit_kwargs else ""
-        click.echo(f"interrupted; run the same command{hint} to continue", err=True)
+        kept = f"; the model in {out} is unchanged" if overwrite else ""
+        click.echo(f"interrupted; run the same command{hint} to continue{kept}", err=True)
         sys.exit(130)
 
     if not is_main:
@@ -308,7 +349,9 @@ def train(
         "recipe": str(recipe) if recipe is not None else None,
         "val_store": str(val_path) if val_path is not None else None,
     }
-    est.save(out, extra=extra)
+    est.save(work, extra=extra)
+    if work != out:
+        _replace_model(work, out)
     click.echo(_train_summary(est, out))
 
 

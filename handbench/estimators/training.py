@@ -287,7 +287,9 @@ def count_module_parameters(net: torch.nn.Module) -> int:
     return sum(p.numel() for p in net.parameters())
 
 
-def _write_checkpoint(path: Path, net, opt, epoch: int, params: dict, history: list) -> None:
+def _write_checkpoint(
+    path: Path, net, opt, epoch: int, params: dict, history: list, data: dict
+) -> None:
     doc = {
         "format": CHECKPOINT_FORMAT,
         "epoch": int(epoch),
@@ -296,8 +298,23 @@ def _write_checkpoint(path: Path, net, opt, epoch: int, params: dict, history: l
         "rng": {"torch": torch.get_rng_state()},
         "params": json.dumps(params, sort_keys=True),
         "history": json.dumps(history),
+        "data": json.dumps(data, sort_keys=True),
     }
     _save_atomically(doc, path)
+
+
+def data_fingerprint(train) -> dict:
+    """What of the training set a checkpoint must be resumed with: its frame count, joints
+    (count and layout) and, for a prepared store, the hashes of its configuration and inputs."""
+    attrs = getattr(train, "attrs", None)
+    attrs = attrs if isinstance(attrs, dict) else {}
+    return {
+        "frames": len(train),
+        "num_joints": int(train.joints.shape[1]),
+        "layout": pointset_layout(train),
+        "store_config_hash": attrs.get("config_hash"),
+        "store_inputs_hash": attrs.get("inputs_hash"),
+    }
 
 
 def _save_atomically(obj, path: Path) -> None:
@@ -310,11 +327,29 @@ def _save_atomically(obj, path: Path) -> None:
         torch.save(obj, fh)
 
 
-def _read_checkpoint(path: Path, params: dict) -> dict:
+def _read_checkpoint(path: Path, params: dict, data: dict) -> dict:
     doc = safe_torch_load(path)
     if not isinstance(doc, dict) or doc.get("format") != CHECKPOINT_FORMAT:
         raise HandbenchError(f"{path}: not a handbench training checkpoint; drop --resume")
-    saved = json.loads(doc["params"])
+    try:
+        saved_data = json.loads(doc.get("data", "null"))
+        saved = json.loads(doc["params"])
+        doc["epoch"], doc["history"] = int(doc["epoch"]), json.loads(doc["history"])
+    except (KeyError, TypeError, ValueError):
+        raise HandbenchError(
+            f"{path}: the checkpoint is damaged (a field is missing or malformed); train into "
+            "a new --out, or restart with --overwrite"
+        ) from None
+    if saved_data is not None and saved_data != data:
+        shown = ", ".join(
+            f"{k} {saved_data.get(k)!r} -> {data.get(k)!r}"
+            for k in sorted(data)
+            if saved_data.get(k) != data.get(k)
+        )
+        raise HandbenchError(
+            f"{path}: the checkpoint was trained on other data ({shown}); resume with the same "
+            "--data and --joints, or train into a new --out"
+        )
     now = json.loads(json.dumps(params, sort_keys=True))
     diff = sorted(
         k
@@ -421,17 +456,25 @@ def fit_estimator(
             net = est._build_network(num_joints).to(device)
             opt = torch.optim.Adam(net.parameters(), lr=cfg.lr)
             start, history = 0, []
+            data = data_fingerprint(train)
             if resume and ckpt_path is not None and ckpt_path.is_file():
-                doc = _read_checkpoint(ckpt_path, params)
+                doc = _read_checkpoint(ckpt_path, params, data)
                 if int(doc["epoch"]) > cfg.epochs:
                     raise HandbenchError(
                         f"{ckpt_path}: the checkpoint has {doc['epoch']} epochs, more than the "
                         f"{cfg.epochs} asked for: ask for at least {doc['epoch']} epochs"
                     )
-                net.load_state_dict(doc["model"])
-                opt.load_state_dict(doc["optimizer"])
+                try:
+                    net.load_state_dict(doc["model"])
+                    opt.load_state_dict(doc["optimizer"])
+                except (RuntimeError, ValueError, KeyError) as exc:
+                    first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+                    raise HandbenchError(
+                        f"{ckpt_path}: the checkpoint does not fit this model ({first}); train "
+                        "into a new --out, or restart with --overwrite"
+                    ) from None
                 torch.set_rng_state(doc["rng"]["torch"])
-                start, history = int(doc["epoch"]), json.loads(doc["history"])
+                start, history = doc["epoch"], doc["history"]
             model = net
             if ctx.active:
                 from torch.nn.parallel import DistributedDataParallel
@@ -470,7 +513,7 @@ def fit_estimator(
                 if progress and ctx.is_main:
                     tqdm.write(_epoch_line(record, cfg.epochs), file=sys.stderr)
                 if ctx.is_main and checkpoint_dir is not None:
-                    _write_checkpoint(ckpt_path, net, opt, epoch + 1, params, history)
+                    _write_checkpoint(ckpt_path, net, opt, epoch + 1, params, history, data)
                     text = "".join(json.dumps(r) + "\n" for r in history)
                     atomic_write_text(Path(checkpoint_dir) / LOG_FILE, text)
                 ctx.barrier()
