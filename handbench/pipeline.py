@@ -47,6 +47,7 @@ import json
 import math
 import multiprocessing
 import os
+import select
 import shutil
 import sys
 import threading
@@ -481,10 +482,19 @@ def _exit_without(parent_pid: int, ppid: int) -> None:
     """End this worker once the prepare that started it is gone (killed, even by SIGKILL).
 
     A pool worker otherwise waits for its next task forever: it holds both ends of the task
-    queue's pipe, so it never sees end-of-file. Its parent process (the forkserver, which exits
-    with the prepare, or the prepare itself) changing is the sign; the chunk it was writing has
-    no done flag, so the rerun redoes it.
+    queue's pipe, so it never sees end-of-file. The sign is the prepare exiting: a pidfd of it
+    turns readable then (Linux 5.3+), also while it is a zombie its caller has not reaped yet
+    (``kill(pid, 0)`` still succeeds on a zombie). Elsewhere the worker polls: its parent
+    process changing, or the prepare no longer running. The chunk it was writing has no done
+    flag, so the rerun redoes it.
     """
+    try:
+        pidfd = os.pidfd_open(parent_pid)
+    except (AttributeError, OSError):  # not Linux 5.3+, or the prepare is already gone
+        pidfd = None
+    if pidfd is not None:
+        select.select([pidfd], [], [])
+        os._exit(1)
     while True:
         time.sleep(WATCH_PARENT_S)
         if os.getppid() != ppid or not _alive(parent_pid):
@@ -1019,13 +1029,17 @@ def _create_atomically(out: Path, **create_args) -> dict:
 
 
 def _alive(pid: int) -> bool:
+    """Whether process ``pid`` runs (a zombie, exited but not reaped, does not)."""
     try:
         os.kill(pid, 0)
     except ProcessLookupError:
         return False
     except PermissionError:  # someone else's process
         return True
-    return True
+    try:  # Linux: the state after the command name in /proc/PID/stat; Z is a zombie
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
+    except (OSError, IndexError):
+        return True
 
 
 def _chunks_of_shard(num_chunks: int, shard: tuple[int, int] | None) -> np.ndarray:

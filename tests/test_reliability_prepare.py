@@ -306,6 +306,45 @@ def test_killing_the_parent_of_two_workers_stops_them_and_the_rerun_finishes(
     assert_same_store(reference, out)
 
 
+@pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="reads /proc")
+def test_workers_stop_while_their_killed_parent_is_an_unreaped_zombie(raw, reference, tmp_path):
+    """The parent's caller reads its pipes but has not reaped it (as communicate() does before
+    the pipes close): the parent is a zombie, and kill(pid, 0) still succeeds on it."""
+    out, pids = tmp_path / "zombie.zarr", tmp_path / "pids"
+    pids.mkdir()
+    (tmp_path / "slowload.py").write_text(SLOW_LOADER)
+    env = {**ENV, "PYTHONPATH": str(tmp_path), "PIDS": str(pids)}
+    args = prepare_args(raw, out, "--workers", 2)
+    proc = subprocess.Popen(
+        [sys.executable, str(_killer(tmp_path)), "slow-workers", "0", *map(str, args)],
+        env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+    )  # fmt: skip
+    workers: list[int] = []
+    try:
+        deadline = time.monotonic() + 60
+        while not ((out / "done/c/0").exists() and len(list(pids.iterdir())) == 2):
+            assert proc.poll() is None and time.monotonic() < deadline
+            time.sleep(0.005)
+        os.kill(proc.pid, signal.SIGKILL)  # not reaped: no wait() or poll() until the end
+        while _running(proc.pid):
+            time.sleep(0.005)
+        workers = [int(p.name) for p in pids.iterdir()]
+        deadline = time.monotonic() + 20
+        while any(_running(pid) for pid in workers) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        left = [pid for pid in workers if _running(pid)]
+        assert Path(f"/proc/{proc.pid}/stat").exists()  # still the zombie
+    finally:
+        for pid in workers:
+            if _running(pid):
+                os.kill(pid, signal.SIGKILL)
+        proc.kill()
+        proc.communicate()
+    assert left == [], "workers outlived their killed, unreaped parent"
+    handbench(*args)
+    assert_same_store(reference, out)
+
+
 def test_ctrl_c_says_how_to_resume_and_the_rerun_finishes(raw, reference, tmp_path):
     """SIGINT (Ctrl-C) while the first frame is being read: one line, exit 130, lock released."""
     out = tmp_path / "interrupted.zarr"
