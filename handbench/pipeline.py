@@ -60,7 +60,7 @@ from pathlib import Path
 import numpy as np
 
 from handbench import __version__
-from handbench.core.atomic import exchange_paths
+from handbench.core.atomic import exchange_paths, write_error
 from handbench.core.camera import Intrinsics
 from handbench.datasets.base import CorpusSpec, FrameRecord
 from handbench.errors import HandbenchError, InputFormatError, quote
@@ -607,10 +607,7 @@ def _process_chunk(job, chunk, start, records, centers, arrays=None) -> _ChunkRe
     try:
         st.write_frames(arrays, start, out)
     except OSError as exc:  # disk full, permissions: the user's to fix, then resume
-        raise HandbenchError(
-            f"cannot write to {job.store}: {exc.strerror or exc}; fix this and rerun the same "
-            "command to resume"
-        ) from None
+        raise write_error(job.store, exc) from None
     if _AFTER_WRITE_HOOK is not None:
         _AFTER_WRITE_HOOK(chunk)
     return _ChunkResult(chunk, n)
@@ -738,8 +735,11 @@ class StoreLock:
             import fcntl
         except ImportError:  # not POSIX: no locking (documented)
             return self
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        fh = open(self.path, "a+")  # noqa: SIM115 (held until release)
+        try:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            fh = open(self.path, "a+")  # noqa: SIM115 (held until release)
+        except OSError as exc:  # a read-only or full folder: nothing can be written there
+            raise write_error(self.path.parent, exc) from None
         mode = fcntl.LOCK_SH if self.shared else fcntl.LOCK_EX
         try:
             fcntl.flock(fh.fileno(), mode | (0 if blocking else fcntl.LOCK_NB))
@@ -826,12 +826,27 @@ def _inputs_hash(records, centers, spec: CorpusSpec) -> str:
     return h.hexdigest()[:16]
 
 
+def _not_utf8(text: str) -> bool:
+    try:
+        text.encode("utf-8")
+    except UnicodeEncodeError:
+        return True
+    return False
+
+
 def _validate_records(records, spec: CorpusSpec, config: PrepareConfig, centers_mm) -> list:
     """Check the inputs before anything is written; returns each frame's reference centre."""
     if not records:
         raise HandbenchError(f"no frames to prepare for {config.dataset} {config.split}")
     seen: set[str] = set()
     for record in records:
+        if _not_utf8(f"{record.frame_id}{record.subject}"):
+            # A name the file system holds as bytes (os.fsdecode's surrogates): a store keeps
+            # ids as UTF-8 text.
+            raise HandbenchError(
+                f"the raw file name {str(record.depth_path)!a} is not UTF-8 text; rename it "
+                "(e.g. with convmv from its encoding) and rerun"
+            )
         if record.frame_id in seen:
             raise HandbenchError(
                 f"frame {record.frame_id} is listed twice ({record.source or record.depth_path}); "
@@ -1010,10 +1025,7 @@ def _create_atomically(out: Path, **create_args) -> dict:
         st.create_store(tmp, **create_args)
     except OSError as exc:  # disk full, read-only: nothing is left behind
         shutil.rmtree(tmp, ignore_errors=True)
-        raise HandbenchError(
-            f"cannot create the store {out}: {exc.strerror or exc}; fix this and rerun the "
-            "same command"
-        ) from None
+        raise write_error(out, exc) from None
     try:
         os.rename(tmp, out)  # atomic; replaces an empty folder, fails on a non-empty one
     except OSError:
@@ -1257,7 +1269,10 @@ def _run_chunks(
         if result.error is not None:
             errors.append(result)
             return
-        st.mark_done(group, result.chunk)
+        try:
+            st.mark_done(group, result.chunk)
+        except OSError as exc:  # the chunk is written but not marked: the rerun redoes it
+            raise write_error(job.store, exc) from None
         bar.update(result.frames)
 
     try:

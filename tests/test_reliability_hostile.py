@@ -154,3 +154,212 @@ def test_a_joint_given_twice_is_refused(tmp_path, capsys):
     code, _, err = cli(capsys, "evaluate", "--pred", gt, "--gt", gt, "--joints", "0,0")
     assert code == 2
     assert "--joints: '0' names joint 0 (Wrist) again; give each joint once" in one_error_line(err)
+
+
+# --- failures of the environment: read-only folders, a full disk ------------------------------
+@pytest.fixture(scope="module")
+def chain(tmp_path_factory):
+    """A small synthetic HANDS2017 tree, its prepared stores and a tiny trained model."""
+    from click.testing import CliRunner
+
+    from handbench.cli import cli as group
+
+    base = tmp_path_factory.mktemp("chain")
+
+    def run(*args):
+        result = CliRunner().invoke(group, [str(a) for a in args], catch_exceptions=False)
+        assert result.exit_code == 0, result.output
+
+    run("synth", "hands2017", "--out", base / "raw", "--frames", 16, "--test-frames", 4, "-q")
+    run("prepare", "hands2017", "--root", base / "raw", "--out", base / "stores", "--points",
+        32, "-q")  # fmt: skip
+    run("train", "--data", base / "stores/hands2017-train.zarr", "--out", base / "model",
+        "--estimator", "respel", "--preset", "tiny", "--epochs", 1, "--set", "width=8",
+        "--set", "train_points=16", "--batch-size", 8, "--device", "cpu", "-q")  # fmt: skip
+    run("predict", "--model", base / "model", "--data", base / "stores/hands2017-test.zarr",
+        "--out", base / "pred.txt", "-q")  # fmt: skip
+    return base
+
+
+@pytest.fixture
+def read_only(monkeypatch):
+    """``read_only(folder)``: every write under ``folder`` fails as on a read-only mount
+    (EROFS). chmod would not do: the tests may run as root, whom permissions do not stop."""
+    import builtins
+    import errno
+    import io
+    import os
+
+    folders = []
+
+    def inside(path) -> bool:
+        try:
+            path = os.path.abspath(os.fsdecode(path))
+        except TypeError:  # a descriptor
+            return False
+        return any(path == f or path.startswith(f + os.sep) for f in folders)
+
+    def refuse(path):
+        raise OSError(errno.EROFS, os.strerror(errno.EROFS), os.fsdecode(path))
+
+    real_open, real_os_open = builtins.open, os.open
+    real_mkdir, real_replace, real_rename = os.mkdir, os.replace, os.rename
+
+    def open_(file, mode="r", *args, **kwargs):
+        if inside(file) and any(c in mode for c in "wax+"):
+            refuse(file)
+        return real_open(file, mode, *args, **kwargs)
+
+    def os_open(path, flags, *args, **kwargs):
+        if inside(path) and flags & (os.O_WRONLY | os.O_RDWR | os.O_CREAT):
+            refuse(path)
+        return real_os_open(path, flags, *args, **kwargs)
+
+    def mkdir(path, *args, **kwargs):
+        if inside(path):
+            refuse(path)
+        return real_mkdir(path, *args, **kwargs)
+
+    def move(real):
+        def moved(src, dst, *args, **kwargs):
+            if inside(src) or inside(dst):
+                refuse(dst)
+            return real(src, dst, *args, **kwargs)
+
+        return moved
+
+    monkeypatch.setattr(builtins, "open", open_)
+    monkeypatch.setattr(io, "open", open_)
+    monkeypatch.setattr(os, "open", os_open)
+    monkeypatch.setattr(os, "mkdir", mkdir)
+    monkeypatch.setattr(os, "replace", move(real_replace))
+    monkeypatch.setattr(os, "rename", move(real_rename))
+
+    def add(folder):
+        folders.append(os.path.abspath(folder))
+        return folder
+
+    return add
+
+
+def test_read_only_output_folders_are_one_line_and_leave_nothing(chain, tmp_path, read_only,
+                                                                 capsys):  # fmt: skip
+    ro = tmp_path / "ro"
+    ro.mkdir()
+    (ro / "keep.txt").write_text("as it was")
+    read_only(ro)
+    test_store, model = chain / "stores/hands2017-test.zarr", chain / "model"
+    bbox = chain / "raw/frame/BoundingBox.txt"
+    for args in [
+        ["prepare", "hands2017", "--root", chain / "raw", "--out", ro / "s.zarr", "--split",
+         "test", "--points", 32, "-q"],
+        ["predict", "--model", model, "--data", test_store, "--out", ro / "p.txt", "-q"],
+        ["train", "--data", chain / "stores/hands2017-train.zarr", "--out", ro / "m",
+         "--estimator", "mean-pose", "-q"],
+        ["evaluate", "--pred", chain / "pred.txt", "--gt", test_store, "--plot", ro / "c.png"],
+        ["submit", "hands2017", "--pred", chain / "pred.txt", "--out", ro / "s.zip",
+         "--bbox-file", bbox],
+    ]:  # fmt: skip
+        code, _, err = cli(capsys, *args)
+        assert code == 2, (args[0], err)
+        line = one_error_line(err)
+        assert str(ro) in line and "Read-only file system" in line, line
+    assert sorted(p.name for p in ro.iterdir()) == ["keep.txt"]
+
+
+def test_a_full_disk_while_creating_a_store_or_marking_a_chunk_is_one_line(
+    chain, tmp_path, monkeypatch, capsys
+):
+    import errno
+    import os
+
+    from handbench.storage import open_prepared
+    from handbench.storage import store as st
+
+    def full(*args, **kwargs):
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+
+    real_create = st.create_store
+
+    def create_then_full(path, **kwargs):
+        real_create(path, **kwargs)  # most files written, then the disk is full
+        full()
+
+    out = tmp_path / "s.zarr"
+    args = ["prepare", "hands2017", "--root", chain / "raw", "--out", out, "--split", "test",
+            "--points", 32, "-q"]  # fmt: skip
+    monkeypatch.setattr(st, "create_store", create_then_full)
+    code, _, err = cli(capsys, *args)
+    assert code == 2 and "No space left on device" in one_error_line(err)
+    assert sorted(p.name for p in tmp_path.iterdir()) == [".s.zarr.lock"]  # no half store
+    monkeypatch.setattr(st, "create_store", real_create)
+    monkeypatch.setattr(st, "mark_done", full)
+    code, _, err = cli(capsys, *args)
+    assert code == 2 and f"cannot write {out}: No space left on device" in one_error_line(err)
+    monkeypatch.undo()
+    code, _, err = cli(capsys, *args)  # space again: the same command finishes
+    assert code == 0, err
+    assert len(open_prepared(out)) == 4
+
+
+@pytest.mark.parametrize(
+    ("edit", "message"),
+    [
+        (lambda d: d.update(format_version="1"), 'format_version is "1", expected an integer'),
+        (lambda d: d["state"].pop("num_joints"), "the learned state is damaged (no 'num_joints')"),
+        (lambda d: d.update(params=[1, 2]), "params is [1, 2], expected an object"),
+        (lambda d: d["state"].update(num_joints=-3), "num_joints is -3, not a positive integer"),
+        (lambda d: d["state"].update(history=5), "the learned state is damaged"),
+        (lambda d: d.update(state=[]), "state is [], expected an object"),
+    ],
+)
+def test_a_damaged_estimator_json_is_one_line(chain, tmp_path, capsys, edit, message):
+    import json
+    import shutil
+
+    model = tmp_path / "model"
+    shutil.copytree(chain / "model", model)
+    doc = json.loads((model / "estimator.json").read_text())
+    edit(doc)
+    (model / "estimator.json").write_text(json.dumps(doc))
+    test_store = chain / "stores/hands2017-test.zarr"
+    code, _, err = cli(capsys, "predict", "--model", model, "--data", test_store, "--out",
+                       tmp_path / "p.txt")  # fmt: skip
+    assert code == 2
+    line = one_error_line(err)
+    assert line.startswith(f"error: {model / 'estimator.json'}: ") and message in line, line
+
+
+@pytest.mark.parametrize("device", ["bogus", "meta", 3])
+def test_an_unknown_device_in_estimator_json_predicts_on_the_cpu(chain, tmp_path, capsys,
+                                                                  device):  # fmt: skip
+    import json
+    import shutil
+
+    model = tmp_path / "model"
+    shutil.copytree(chain / "model", model)
+    doc = json.loads((model / "estimator.json").read_text())
+    doc["params"]["device"] = device
+    (model / "estimator.json").write_text(json.dumps(doc))
+    test_store = chain / "stores/hands2017-test.zarr"
+    code, _, err = cli(capsys, "predict", "--model", model, "--data", test_store, "--out",
+                       tmp_path / "p.txt", "-q")  # fmt: skip
+    assert code == 0, err
+    assert (tmp_path / "p.txt").read_bytes() == (chain / "pred.txt").read_bytes()
+
+
+def test_a_raw_file_name_that_is_not_utf8_is_one_line(tmp_path, capsys):
+    import os
+
+    code, _, err = cli(capsys, "synth", "fhad", "--out", tmp_path / "raw", "--frames", 4, "-q")
+    assert code == 0, err
+    root = os.fsencode(tmp_path / "raw")
+    for tree in (b"Video_files", b"Hand_pose_annotation_v1"):
+        subject = os.path.join(root, tree, b"Subject_1")
+        action = sorted(os.listdir(subject))[0]
+        os.rename(os.path.join(subject, action), os.path.join(subject, action + b"\xff"))
+    code, _, err = cli(capsys, "prepare", "fhad", "--root", tmp_path / "raw", "--out",
+                       tmp_path / "s.zarr", "--split", "train", "--points", 32, "-q")  # fmt: skip
+    assert code == 2
+    line = one_error_line(err)
+    assert "\\udcff" in line and "is not UTF-8 text; rename it" in line, line

@@ -83,4 +83,14 @@ def main(argv=None):
         sys.exit(exc.exit_code)
     except click.exceptions.Exit as exc:
         sys.exit(exc.exit_code)
+    except OSError as exc:
+        # The environment, wherever it shows (a full disk, a read-only folder, a lost mount):
+        # outputs are written atomically and jobs resume, so the same command is the way on.
+        where = f"{exc.filename}: " if exc.filename else ""
+        click.echo(
+            f"error: {where}{exc.strerror or exc}; fix this (free space, permissions) and rerun "
+            "the same command",
+            err=True,
+        )
+        sys.exit(HandbenchError.exit_code)
     sys.exit(0)

@@ -13,6 +13,8 @@ import stat
 import tempfile
 from pathlib import Path
 
+from handbench.errors import HandbenchError
+
 #: What :func:`open_regular` calls a file that is not a regular one.
 _SPECIAL_KINDS = {
     stat.S_IFIFO: "a FIFO",
@@ -57,23 +59,37 @@ def read_regular(path: str | os.PathLike) -> bytes:
 def atomic_path(path: str | os.PathLike, suffix: str = ""):
     """Yield a temporary path next to ``path``; on success it replaces ``path``.
 
-    On an exception the temporary file is removed and ``path`` is left as it was.
+    On an exception the temporary file is removed and ``path`` is left as it was. A failure to
+    write (a full disk, a read-only folder: any ``OSError``, also from the caller's writing into
+    the temporary path) becomes a one-line :class:`~handbench.errors.HandbenchError`.
     """
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=suffix + ".tmp", dir=path.parent)
-    os.close(fd)
-    # mkstemp creates the file 0600; give the result the mode a plain open() would have.
-    os.chmod(tmp, 0o666 & ~_current_umask())
+    tmp = None
     try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=suffix + ".tmp", dir=path.parent)
+        os.close(fd)
+        # mkstemp creates the file 0600; give the result the mode a plain open() would have.
+        os.chmod(tmp, 0o666 & ~_current_umask())
         yield Path(tmp)
         with open(tmp, "rb+") as fh:
             os.fsync(fh.fileno())
         os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(FileNotFoundError):
-            os.unlink(tmp)
+    except BaseException as exc:
+        if tmp is not None:
+            with contextlib.suppress(OSError):
+                os.unlink(tmp)
+        if isinstance(exc, OSError) and not isinstance(exc, NotRegularFile):
+            raise write_error(path, exc) from None
         raise
+
+
+def write_error(path: str | os.PathLike, exc: OSError) -> HandbenchError:
+    """The one-line error for an output that cannot be written (full disk, read-only ...)."""
+    return HandbenchError(
+        f"cannot write {path}: {exc.strerror or exc}; free some space or make the folder "
+        "writable, then rerun the same command"
+    )
 
 
 #: ``renameat2`` flag: exchange the two paths (Linux 3.15+, glibc 2.28+).

@@ -261,7 +261,14 @@ class Estimator:
             est.set_params(**params)
         except HandbenchError as exc:
             raise HandbenchError(f"{model_dir / MODEL_FILE}: {exc}") from None
-        est._set_state(doc.get("state", {}))
+        try:
+            est._set_state(doc.get("state", {}))
+        except (KeyError, TypeError, ValueError, AttributeError) as exc:
+            what = f"no {exc}" if isinstance(exc, KeyError) else str(exc)
+            raise HandbenchError(
+                f"{model_dir / MODEL_FILE}: the learned state is damaged ({what}); retrain the "
+                "model or restore the file"
+            ) from None
         est._load_arrays(model_dir)
         est.model_info_ = doc.get("extra", {})
         return est
@@ -291,9 +298,24 @@ def read_model_file(model_dir: Path) -> dict[str, Any]:
         raise HandbenchError(
             f"{path}: not valid JSON ({exc}); retrain or restore the file"
         ) from None
-    for key in ("format_version", "estimator", "params"):
+    if not isinstance(doc, dict):
+        raise HandbenchError(f"{path}: holds a JSON {type(doc).__name__}, not an object; retrain")
+    for key, kind, name in (
+        ("format_version", int, "an integer"),
+        ("estimator", str, "a string"),
+        ("params", dict, "an object"),
+        ("state", dict, "an object"),
+        ("extra", dict, "an object"),
+    ):
         if key not in doc:
+            if key in ("state", "extra"):  # optional
+                continue
             raise HandbenchError(f"{path}: missing key {key!r}; retrain the model")
+        if not isinstance(doc[key], kind) or isinstance(doc[key], bool):
+            raise HandbenchError(
+                f"{path}: {key} is {json.dumps(doc[key])[:80]}, expected {name}; retrain the "
+                "model or restore the file"
+            )
     if doc["format_version"] > MODEL_FORMAT_VERSION:
         raise HandbenchError(
             f"{path}: model format {doc['format_version']} is newer than this handbench "
@@ -470,7 +492,10 @@ class TorchEstimator(Estimator):
         }
 
     def _set_state(self, state: dict[str, Any]) -> None:
-        self.num_joints_ = int(state["num_joints"])
+        num_joints = state["num_joints"]
+        if not isinstance(num_joints, int) or isinstance(num_joints, bool) or num_joints < 1:
+            raise ValueError(f"num_joints is {num_joints!r}, not a positive integer")
+        self.num_joints_ = num_joints
         self.layout_ = state.get("layout")
         self.history_ = list(state.get("history", []))
 

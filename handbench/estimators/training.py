@@ -150,7 +150,9 @@ def resolve_device(device: str = "auto", local_rank: int | None = None) -> torch
     try:
         dev = torch.device(device)
     except (RuntimeError, TypeError):
-        raise HandbenchError(f"unknown device {device!r}: use auto, cpu, cuda or cuda:K") from None
+        dev = None
+    if dev is None or dev.type not in ("cpu", "cuda"):  # meta, mps ...: not what handbench runs on
+        raise HandbenchError(f"unknown device {device!r}: use auto, cpu, cuda or cuda:K")
     if dev.type == "cuda":
         if not torch.cuda.is_available():
             raise HandbenchError(f"device {device!r} asked for but CUDA is not available here")
