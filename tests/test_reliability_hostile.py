@@ -363,3 +363,44 @@ def test_a_raw_file_name_that_is_not_utf8_is_one_line(tmp_path, capsys):
     assert code == 2
     line = one_error_line(err)
     assert "\\udcff" in line and "is not UTF-8 text; rename it" in line, line
+
+
+# --- skipped frames flow through predict, evaluate and submit -----------------------------------
+@pytest.mark.parametrize("source", ["bbox", "com", "gt"])
+def test_skipped_frames_flow_through_predict_evaluate_and_submit(chain, tmp_path, capsys, source):
+    import json
+    import shutil
+
+    raw = tmp_path / "raw"
+    shutil.copytree(chain / "raw", raw)
+    image = raw / "frame/images/image_D00000002.png"
+    image.write_bytes(image.read_bytes()[:300])  # truncated: no depth, so no box or mass centre
+    ann = raw / "frame/Test_Annotation.txt"
+    lines = ann.read_text().splitlines(keepends=True)
+    ann.write_text("".join(lines[:2] + lines[3:]))  # frame 3's line gone: no ground truth
+    store = tmp_path / "test.zarr"
+    code, _, err = cli(capsys, "prepare", "hands2017", "--root", raw, "--out", store, "--split",
+                       "test", "--points", 32, "--center-source", source, "--on-error", "skip",
+                       "-q")  # fmt: skip
+    assert code == 0, err
+    pred = tmp_path / "pred.txt"
+    code, _, err = cli(capsys, "predict", "--model", chain / "model", "--data", store, "--out",
+                       pred, "-q")  # fmt: skip
+    assert code == 0, err
+    # Neither has a reference centre, whatever the source: frame 2's image cannot be read, and
+    # frame 3 is skipped by the reader before any centre is looked for.
+    assert f"0 are written at their reference centre; 2 without one are left out of {pred}" in err
+    code, out, err = cli(capsys, "evaluate", "--pred", pred, "--gt", store, "--json")
+    assert code == 0, err
+    assert json.loads(out)["frames"] == 2  # frames 1 and 4; 2 and 3 are not scored
+    assert "2 frames skipped by `handbench prepare` have no ground truth or no reference" in err
+    bbox = raw / "frame/BoundingBox.txt"
+    zip_ = tmp_path / "s.zip"
+    code, _, err = cli(capsys, "submit", "hands2017", "--pred", pred, "--out", zip_,
+                       "--bbox-file", bbox)  # fmt: skip
+    assert code == 2 and "--fill-missing" in one_error_line(err) and not zip_.exists()
+    code, out, err = cli(capsys, "submit", "hands2017", "--pred", pred, "--out", zip_,
+                         "--bbox-file", bbox, "--fill-missing")  # fmt: skip
+    assert code == 0, err
+    assert "2 test frames had no prediction; written as the mean" in err
+    assert "valid HANDS2017 frame-task submission: 4 frames" in out

@@ -139,6 +139,12 @@ def evaluate(
         joints=_split_list(joints),
     )
     for result in results:
+        if result.get("excluded_frames"):
+            click.echo(
+                f"note: {result['gt']}: {result['excluded_frames']} frames skipped by `handbench "
+                "prepare` have no ground truth or no reference centre; they are not scored",
+                err=True,
+            )
         if result.get("ignored_frames"):
             click.echo(
                 f"note: {result['pred']}: ignored {result['ignored_frames']} predictions "

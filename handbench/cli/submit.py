@@ -50,7 +50,13 @@ def submit():
 @click.option("--frames", type=int, default=None, help=_FRAMES_HELP)
 @click.option("--test-list", type=click.Path(path_type=Path), default=None, help=_LIST_HELP)
 @click.option("--bbox-file", type=click.Path(path_type=Path), default=None, help=_BBOX_HELP)
-def hands2017(pred, out, fmt, frames, test_list, bbox_file):
+@click.option(
+    "--fill-missing",
+    is_flag=True,
+    help="Write test frames without a prediction (frames prepare skipped without a reference "
+    "centre) as the mean predicted pose, instead of refusing.",
+)
+def hands2017(pred, out, fmt, frames, test_list, bbox_file, fill_missing):
     """Write the HANDS2017 frame-task Codalab zip from predictions.
 
     One line per test frame in index order: frame\\images\\image_D%08d.png, a TAB, then
@@ -60,8 +66,20 @@ def hands2017(pred, out, fmt, frames, test_list, bbox_file):
     from handbench.submission.hands2017 import check_submission, write_submission_from_file
 
     written = write_submission_from_file(
-        pred, out, fmt=fmt, frames=frames, test_list=test_list, bbox_file=bbox_file
+        pred,
+        out,
+        fmt=fmt,
+        frames=frames,
+        test_list=test_list,
+        bbox_file=bbox_file,
+        fill_missing=fill_missing,
     )
+    if written.filled:
+        click.echo(
+            f"warning: {written.filled} test frames had no prediction; written as the mean "
+            "predicted pose (--fill-missing)",
+            err=True,
+        )
     # Read back what was written, as `handbench submit check` would.
     report = check_submission(out, frames=frames, test_list=test_list, bbox_file=bbox_file)
     click.echo(

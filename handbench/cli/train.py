@@ -445,6 +445,8 @@ def predict(model_dir, data_path, out, fmt, points, batch_size, seed, threads, q
     The model predicts in the normalised frame; the store's transform maps the joints back to
     camera millimetres, so every method is scored the same way by `handbench evaluate`.
     """
+    import numpy as np
+
     from handbench.estimators import load_estimator
     from handbench.estimators.base import set_torch_threads
     from handbench.estimators.data import predict_store
@@ -461,17 +463,32 @@ def predict(model_dir, data_path, out, fmt, points, batch_size, seed, threads, q
     joints_mm, predicted = predict_store(
         est, store, num_points=points, batch_size=batch_size, seed=seed, progress=not quiet
     )
-    skipped = int((~predicted).sum())
-    if skipped:
-        click.echo(
-            f"warning: {skipped} frames were skipped by `handbench prepare` (no points); their "
-            "joints are written at the frame's reference centre",
-            err=True,
-        )
     from handbench.evaluation.formats import write_community, write_predictions
 
+    # A frame prepare skipped is written at its reference centre; one without a centre (its
+    # image could not be read) has no prediction at all: left out, so evaluate leaves it out
+    # of the scores and submit asks what to put there.
+    placed = np.isfinite(joints_mm).all(axis=(1, 2))
+    skipped = int((~predicted).sum())
+    if skipped:
+        centreless = int((~placed).sum())
+        left_out = f"; {centreless} without one are left out of {out}" if centreless else ""
+        click.echo(
+            f"warning: {skipped} frames were skipped by `handbench prepare` (no points); "
+            f"{skipped - centreless} are written at their reference centre{left_out}",
+            err=True,
+        )
     if fmt == "xyz":
-        write_predictions(out, store.frame_ids, joints_mm, dataset=store.dataset, layout=layout)
+        write_predictions(
+            out, store.frame_ids[placed], joints_mm[placed], dataset=store.dataset, layout=layout
+        )
+    elif not placed.all():
+        first = store.frame_ids[int(np.flatnonzero(~placed)[0])]
+        raise HandbenchError(
+            f"{data_path}: {int((~placed).sum())} skipped frames have no reference centre "
+            f"(first: {first}), and a {fmt} file matches frames by line: write --format xyz, "
+            "which leaves them out"
+        )
     else:
         write_community(out, joints_mm, dataset=store.dataset, layout=layout)
-    click.echo(f"wrote {len(joints_mm)} frames ({layout}, {fmt}) -> {out}")
+    click.echo(f"wrote {int(placed.sum())} frames ({layout}, {fmt}) -> {out}")

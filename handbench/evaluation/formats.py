@@ -1018,8 +1018,12 @@ class GroundTruth:
         joints_mm: (F, J, 3) float64 camera mm.
         frame_ids: (F,) str frame ids, or None (a community file without a test list).
         subjects: (F,) str subject per frame, or None when unknown.
-        skipped: frame ids the store skipped when it was prepared.
+        skipped: frame ids the store skipped when it was prepared and that are not scored:
+            predictions for them are ignored.
         kind: ``"store"`` or the file format.
+        excluded: frames of the store left out of the scores: skipped by ``handbench prepare``
+            and without ground truth or reference centre (so without a prediction from
+            ``handbench predict``).
     """
 
     source: str
@@ -1030,6 +1034,7 @@ class GroundTruth:
     subjects: np.ndarray | None = None
     skipped: frozenset = frozenset()
     kind: str = "store"
+    excluded: int = 0
 
 
 def load_ground_truth(
@@ -1125,11 +1130,37 @@ def _from_store(store, source: str, dataset: str | None) -> GroundTruth:
         raise HandbenchError(
             f"{source}: joints_mm {joints.shape} do not match {len(frame_ids)} frame ids"
         )
+    # A frame prepare skipped keeps its row; without ground truth it cannot be scored, and
+    # without a reference centre handbench predict writes no joints for it: both are left out
+    # of the scores (counted), the same for every method. A skipped frame with both is scored
+    # with its prediction (handbench predict puts it at the reference centre).
+    valid = getattr(store, "valid", None)
+    ref = getattr(store, "ref_center_mm", None)
+    excluded = np.zeros(len(joints), dtype=bool)
+    if valid is not None:
+        excluded = ~np.asarray(valid, dtype=bool) & ~np.isfinite(joints).all(axis=(1, 2))
+        if ref is not None:
+            excluded |= ~np.asarray(valid, dtype=bool) & ~np.isfinite(np.asarray(ref)).all(axis=1)
+    if excluded.any():
+        keep = ~excluded
+        skipped = skipped | frozenset(frame_ids[excluded].tolist())
+        joints, frame_ids = joints[keep], frame_ids[keep]
+        subjects = subjects[keep] if subjects is not None else None
     if len(joints) == 0:
         raise HandbenchError(f"{source}: the store holds no frames")
     layout = str(store.layout)
     get_layout(layout)
-    return GroundTruth(source, store_dataset, layout, joints, frame_ids, subjects, skipped, "store")
+    return GroundTruth(
+        source,
+        store_dataset,
+        layout,
+        joints,
+        frame_ids,
+        subjects,
+        skipped,
+        "store",
+        int(excluded.sum()),
+    )
 
 
 def _from_file(path: Path, dataset: str | None, fmt: str, test_list) -> GroundTruth:

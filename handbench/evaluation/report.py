@@ -128,8 +128,9 @@ def evaluate_files(
 
     Returns:
         One :func:`evaluate_arrays` dict per prediction, plus ``"label"``, ``"pred"``,
-        ``"gt"``, ``"dataset"``, ``"layout"``, ``"format"``, ``"matched_by"`` and
-        ``"ignored_frames"``.
+        ``"gt"``, ``"dataset"``, ``"layout"``, ``"format"``, ``"matched_by"``,
+        ``"ignored_frames"`` and ``"excluded_frames"`` (frames of the store that are not
+        scored: see :class:`~handbench.evaluation.formats.GroundTruth`).
     """
     preds = [str(p) for p in preds]
     if not preds:
@@ -157,6 +158,7 @@ def evaluate_files(
             "layout": eval_layout.name,
             "format": pred.fmt,
             **info,
+            "excluded_frames": truth.excluded,
         }
         result.update(
             evaluate_arrays(

@@ -158,10 +158,20 @@ class Written:
     path: Path
     frames: int
     result_bytes: int
+    #: Test frames that had no prediction and were written as the mean pose (``fill_missing``).
+    filled: int = 0
 
 
 def write_submission(
-    out, frame_ids, joints_mm, *, frames=None, test_list=None, bbox_file=None, source="predictions"
+    out,
+    frame_ids,
+    joints_mm,
+    *,
+    frames=None,
+    test_list=None,
+    bbox_file=None,
+    source="predictions",
+    fill_missing: bool = False,
 ) -> Written:
     """Write the Codalab zip (atomically) from predictions.
 
@@ -173,6 +183,9 @@ def write_submission(
         joints_mm: (F, 21, 3) camera mm (y down), BigHand joint order.
         frames, test_list, bbox_file: the expected frame set (:func:`expected_frames`).
         source: what the predictions are, for messages (the file they came from).
+        fill_missing: write test frames without a prediction (``handbench predict`` leaves out
+            frames that prepare skipped without a reference centre) as the mean of the
+            predicted poses, instead of refusing; the server needs every frame.
 
     Raises:
         HandbenchError: predictions that miss, repeat or add frames, hold non-finite values or
@@ -192,9 +205,9 @@ def write_submission(
                 f"{source}: has {len(joints_mm)} frames without ids, the test set "
                 f"has {len(expected)}; they are taken in index order"
             )
-        ordered = joints_mm
+        ordered, filled = joints_mm, 0
     else:
-        ordered = _order_by_index(frame_ids, joints_mm, expected, source)
+        ordered, filled = _order_by_index(frame_ids, joints_mm, expected, source, fill_missing)
     bad = unusable_frames(ordered)
     if bad.size:
         raise HandbenchError(
@@ -222,10 +235,11 @@ def write_submission(
         info.compress_type = zipfile.ZIP_DEFLATED
         info.external_attr = 0o644 << 16
         zf.writestr(info, data, compresslevel=ZIP_COMPRESSLEVEL)
-    return Written(out, len(ordered), len(data))
+    return Written(out, len(ordered), len(data), filled)
 
 
-def _order_by_index(frame_ids, joints_mm, expected, source) -> np.ndarray:
+def _order_by_index(frame_ids, joints_mm, expected, source, fill_missing):
+    """``joints_mm`` in the order of ``expected`` and the number of frames filled in."""
     frame_ids = [str(f) for f in np.asarray(frame_ids, dtype=object).reshape(-1)]
     if len(frame_ids) != len(joints_mm):
         raise HandbenchError(f"{source}: {len(frame_ids)} frame ids for {len(joints_mm)} frames")
@@ -249,11 +263,12 @@ def _order_by_index(frame_ids, joints_mm, expected, source) -> np.ndarray:
         )
     rows = np.array([row_of.get(int(i), -1) for i in expected], dtype=np.int64)
     missing = expected[rows < 0]
-    if missing.size:
+    if missing.size and not fill_missing:
         first = ", ".join(frame_name(int(i)) for i in missing[:3])
         raise HandbenchError(
             f"{source}: {missing.size} of the {len(expected)} test frames have "
-            f"no prediction (first: {first})"
+            f"no prediction (first: {first}); predict them, or pass --fill-missing to write "
+            "them as the mean predicted pose"
         )
     if len(row_of) > len(expected):
         wanted = set(expected.tolist())
@@ -263,11 +278,21 @@ def _order_by_index(frame_ids, joints_mm, expected, source) -> np.ndarray:
             f"{source}: {len(extra)} predicted frames are not in the test set "
             f"(first: {first}); pass --bbox-file for a smaller test set"
         )
-    return joints_mm[rows]
+    ordered = joints_mm[np.maximum(rows, 0)]
+    if missing.size:
+        ordered[rows < 0] = joints_mm[list(row_of.values())].mean(axis=0)
+    return ordered, int(missing.size)
 
 
 def write_submission_from_file(
-    pred, out, *, fmt: str = "auto", frames=None, test_list=None, bbox_file=None
+    pred,
+    out,
+    *,
+    fmt: str = "auto",
+    frames=None,
+    test_list=None,
+    bbox_file=None,
+    fill_missing: bool = False,
 ) -> Written:
     """Read predictions (handbench file, result.txt lines, ``.npy`` in index order, a zip)
     and write the submission; see :func:`write_submission`."""
@@ -285,6 +310,7 @@ def write_submission_from_file(
         test_list=test_list,
         bbox_file=bbox_file,
         source=str(pred),
+        fill_missing=fill_missing,
     )
 
 
