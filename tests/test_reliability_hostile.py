@@ -404,3 +404,32 @@ def test_skipped_frames_flow_through_predict_evaluate_and_submit(chain, tmp_path
     assert code == 0, err
     assert "2 test frames had no prediction; written as the mean" in err
     assert "valid HANDS2017 frame-task submission: 4 frames" in out
+
+
+# --- one writer per output ----------------------------------------------------------------------
+def test_a_prediction_file_or_zip_being_written_is_not_written_by_a_second_command(
+    chain, tmp_path, capsys
+):
+    """The lock a running predict / submit holds (taken here, as another process would: flock
+    locks conflict between open files, in one process too) refuses a second writer."""
+    import os
+
+    from handbench.pipeline import StoreLock
+
+    pred, zip_ = tmp_path / "p.txt", tmp_path / "s.zip"
+    bbox = chain / "raw/frame/BoundingBox.txt"
+    for command, out, args in [
+        ("predict", pred, ["predict", "--model", chain / "model", "--data",
+                           chain / "stores/hands2017-test.zarr", "--out", pred, "-q"]),
+        ("submit", zip_, ["submit", "hands2017", "--pred", chain / "pred.txt", "--out", zip_,
+                          "--bbox-file", bbox]),
+    ]:  # fmt: skip
+        with StoreLock(out, command=command).acquire():
+            code, _, err = cli(capsys, *args)
+            assert code == 2 and not out.exists()
+            assert one_error_line(err) == (
+                f"error: another handbench {command} (pid {os.getpid()}) is writing {out}; wait "
+                "for it to finish, or stop it and rerun this command to resume"
+            )
+        code, _, err = cli(capsys, *args)  # the lock released: the command runs
+        assert code == 0 and out.exists(), err

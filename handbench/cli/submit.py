@@ -63,17 +63,19 @@ def hands2017(pred, out, fmt, frames, test_list, bbox_file, fill_missing):
     the 21 joints' x y z in mm (camera coordinates, y down, BigHand order), TAB-separated.
     Refuses predictions that miss or repeat frames, hold NaN/inf or have the wrong joint count.
     """
+    from handbench.pipeline import StoreLock
     from handbench.submission.hands2017 import check_submission, write_submission_from_file
 
-    written = write_submission_from_file(
-        pred,
-        out,
-        fmt=fmt,
-        frames=frames,
-        test_list=test_list,
-        bbox_file=bbox_file,
-        fill_missing=fill_missing,
-    )
+    with StoreLock(out, command="submit").acquire():  # one writer per zip
+        written = write_submission_from_file(
+            pred,
+            out,
+            fmt=fmt,
+            frames=frames,
+            test_list=test_list,
+            bbox_file=bbox_file,
+            fill_missing=fill_missing,
+        )
     if written.filled:
         click.echo(
             f"warning: {written.filled} test frames had no prediction; written as the mean "

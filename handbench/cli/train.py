@@ -445,14 +445,22 @@ def predict(model_dir, data_path, out, fmt, points, batch_size, seed, threads, q
     The model predicts in the normalised frame; the store's transform maps the joints back to
     camera millimetres, so every method is scored the same way by `handbench evaluate`.
     """
-    import numpy as np
-
     from handbench.estimators import load_estimator
     from handbench.estimators.base import set_torch_threads
-    from handbench.estimators.data import predict_store
+    from handbench.pipeline import StoreLock
 
     est = load_estimator(model_dir)
     set_torch_threads(est, threads)
+    with StoreLock(out, command="predict").acquire():  # one writer per prediction file
+        _predict(est, data_path, out, fmt, points, batch_size, seed, quiet)
+
+
+def _predict(est, data_path, out, fmt, points, batch_size, seed, quiet):
+    """The body of ``predict`` once the output is locked: predict the store, write the file."""
+    import numpy as np
+
+    from handbench.estimators.data import predict_store
+
     store = _open_store(data_path)
     layout = check_layouts(getattr(est, "layout_", None), store)
     if fmt == "uvd" and store.dataset not in UVD_DATASETS:
