@@ -433,3 +433,42 @@ def test_a_prediction_file_or_zip_being_written_is_not_written_by_a_second_comma
             )
         code, _, err = cli(capsys, *args)  # the lock released: the command runs
         assert code == 0 and out.exists(), err
+
+
+# --- lying headers (the adversarial pass) -------------------------------------------------------
+def test_a_png_header_declaring_gigapixels_is_refused_before_decoding(tmp_path):
+    import struct
+    import zlib
+
+    from handbench.datasets._text import read_png
+    from handbench.errors import InputFormatError
+
+    def chunk(kind, body):
+        return (
+            struct.pack(">I", len(body)) + kind + body + struct.pack(">I", zlib.crc32(kind + body))
+        )
+
+    # 60000 x 60000 16-bit (7.2 GB decoded) in 70 bytes.
+    ihdr = struct.pack(">IIBBBBB", 60000, 60000, 16, 0, 0, 0, 0)
+    path = tmp_path / "d.png"
+    path.write_bytes(b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", ihdr) + chunk(b"IEND", b""))
+    with pytest.raises(InputFormatError, match="expected a 640x480 image, found 60000x60000"):
+        read_png(path, height=480, width=640, channels=1, dtype="uint16")
+
+
+def test_a_npy_header_declaring_more_than_the_file_holds_is_refused(tmp_path, capsys):
+    import io
+
+    import numpy as np
+
+    head = io.BytesIO()
+    np.lib.format.write_array_header_1_0(
+        head, {"descr": "<f8", "fortran_order": False, "shape": (10**8, 21, 3)}
+    )
+    path = tmp_path / "p.npy"
+    path.write_bytes(head.getvalue() + bytes(80))  # 50 GB declared, 80 bytes held
+    gt = tmp_path / "gt.txt"
+    gt.write_text(result_text(value="100.0"))
+    code, _, err = cli(capsys, "evaluate", "--pred", path, "--gt", gt)
+    assert code == 2
+    assert "declares 50400000000 bytes of data but the file holds 80" in one_error_line(err)

@@ -323,13 +323,21 @@ def read_png(
     try:
         fd = open_regular(path)  # a missing file: our message, not OpenCV's warning
         try:
-            signature = os.read(fd, len(PNG_SIGNATURE))
+            head = os.read(fd, len(PNG_SIGNATURE) + 16)  # the signature, then IHDR's size
         finally:
             os.close(fd)
     except OSError as exc:
         raise _read_error(path, exc) from None
-    if signature != PNG_SIGNATURE:  # OpenCV would decode a JPEG or TIFF too
+    if head[: len(PNG_SIGNATURE)] != PNG_SIGNATURE:  # OpenCV would decode a JPEG or TIFF too
         raise InputFormatError(path, NOT_PNG)
+    if head[12:16] == b"IHDR":
+        # The size the header declares, before OpenCV allocates it (a lying header asking
+        # for gigapixels costs gigabytes).
+        found = (int.from_bytes(head[16:20], "big"), int.from_bytes(head[20:24], "big"))
+        if found != (width, height):
+            raise InputFormatError(
+                path, f"expected a {width}x{height} image, found {found[0]}x{found[1]}"
+            )
     # cv2.imread reads and decodes in C, 0.05 ms per 640x480 frame faster than reading the
     # bytes in Python for cv2.imdecode (and the prepare benchmark's floor is cv2.imread). It
     # rejects truncated and corrupt files (libpng's and zlib's checks, up to IEND).

@@ -590,7 +590,32 @@ def _parse_header(path, data: bytes) -> tuple[dict, int, int]:
     return meta, end, 2
 
 
+def _npy_declared_bytes(data: bytes) -> tuple[int, int] | None:
+    """(bytes the header of a .npy file declares for its array, bytes the file holds after the
+    header), or None when the header cannot be read (np.load then says why)."""
+    fh = io.BytesIO(data)
+    fmt = np.lib.format
+    try:
+        version = fmt.read_magic(fh)
+        read = fmt.read_array_header_1_0 if version == (1, 0) else fmt.read_array_header_2_0
+        shape, _, dtype = read(fh)
+    except Exception:  # np.load reports a damaged header (or a version 3) itself
+        return None
+    count = 1
+    for dim in shape:
+        count *= int(dim)
+    return count * dtype.itemsize, len(data) - fh.tell()
+
+
 def _read_npy(path, data: bytes, allowed_joints) -> JointsFile:
+    declared = _npy_declared_bytes(data)
+    if declared is not None and declared[0] != declared[1]:
+        # np.load would allocate what the header says before finding the data short.
+        raise InputFormatError(
+            path,
+            f"the .npy header declares {declared[0]} bytes of data but the file holds "
+            f"{declared[1]}; the file is damaged: write it again",
+        )
     try:
         array = np.load(io.BytesIO(data), allow_pickle=False)
     except Exception as exc:  # numpy raises ValueError, EOFError, OSError ... on bad files
