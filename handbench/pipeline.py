@@ -999,8 +999,32 @@ def _staging(out: Path) -> Path:
 def _swap_in(staging: Path, out: Path) -> Path:
     """Put the complete store ``staging`` in the place of ``out`` in one step, then delete the
     old store (first moved to a name no run reads, so a kill while deleting leaves no half
-    store under a name a rerun trusts). Returns ``out``."""
-    exchange_paths(staging, out)
+    store under a name a rerun trusts). Returns ``out``.
+
+    Refused while another command reads ``out`` (see :func:`handbench.storage.store.reader_lock`:
+    a training would go on with other data); the rerun finds the new store complete and swaps.
+    """
+    try:
+        import fcntl
+    except ImportError:  # not POSIX: no locking (documented)
+        fcntl = None
+    readers = None
+    if fcntl is not None:
+        readers = open(st.readers_file(out), "a+")  # noqa: SIM115 (closed below)
+        try:
+            fcntl.flock(readers.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            readers.close()
+            raise HandbenchError(
+                f"{out} is being read by another handbench command (train, predict, evaluate, "
+                f"info ...); its successor is complete in {staging.name} beside it: rerun this "
+                "command once that one has finished, to put it in place"
+            ) from None
+    try:
+        exchange_paths(staging, out)
+    finally:
+        if readers is not None:
+            readers.close()
     doomed = out.parent / f".{out.name}.removing-{os.getpid()}"
     os.rename(staging, doomed)
     shutil.rmtree(doomed, ignore_errors=True)

@@ -424,8 +424,30 @@ def test_prepare_overwrite_killed_at_any_point_loses_neither_store(raw, referenc
     store = open_prepared(out)
     assert store.config["seed"] == 3 and len(store) == FRAMES
     assert sorted(p.name for p in tmp_path.iterdir() if "s.zarr" in p.name) == [
-        ".s.zarr.lock", "s.zarr"]  # fmt: skip
+        ".s.zarr.lock", ".s.zarr.readers", "s.zarr"]  # fmt: skip
     handbench(*prepare_args(raw, out, "--seed", 3))  # a plain rerun: already prepared
+
+
+def test_overwrite_does_not_swap_a_store_out_from_under_a_reader(raw, reference, tmp_path):
+    """A training reading the store would go on with other data: the swap waits for readers."""
+    import shutil
+
+    out = tmp_path / "s.zarr"
+    shutil.copytree(reference, out)
+    args = prepare_args(raw, out, "--overwrite", "--seed", 3)
+    reader = open_prepared(out)  # as a running train, predict or evaluate holds it
+    proc = handbench(*args, check=False)
+    assert proc.returncode == 2 and proc.stderr.strip() == (
+        f"error: {out} is being read by another handbench command (train, predict, evaluate, "
+        "info ...); its successor is complete in .s.zarr.overwrite beside it: rerun this "
+        "command once that one has finished, to put it in place"
+    )
+    assert_same_store(reference, out)
+    assert reader.config["seed"] == 0 and len(reader.valid) == FRAMES
+    del reader  # the reader finishes
+    handbench(*args)  # the complete successor is swapped in
+    assert open_prepared(out).config["seed"] == 3
+    assert not (tmp_path / ".s.zarr.overwrite").exists()
 
 
 def test_a_damaged_store_is_one_line_and_overwrite_replaces_it(raw, reference, tmp_path):

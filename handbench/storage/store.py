@@ -85,6 +85,33 @@ def _open_group(path: Path, mode: str):
         return zarr.open_group(str(path), mode=mode, zarr_format=3)
 
 
+def readers_file(path: str | Path) -> Path:
+    """The file beside a store that its readers hold a shared ``flock`` on: ``prepare
+    --overwrite`` puts a new store in the place of one only while nobody reads it."""
+    path = Path(path)
+    return path.parent / f".{path.name}.readers"
+
+
+def reader_lock(path: str | Path):
+    """A shared ``flock`` on :func:`readers_file` (an open file; closing it releases the lock),
+    or None where there is no ``flock`` or the folder cannot hold the file (a read-only share,
+    where no prepare can replace the store either)."""
+    try:
+        import fcntl
+    except ImportError:  # not POSIX: no locking (documented)
+        return None
+    try:
+        fh = open(readers_file(path), "a+")  # noqa: SIM115 (held by the PreparedStore)
+    except OSError:
+        return None
+    try:
+        fcntl.flock(fh.fileno(), fcntl.LOCK_SH | fcntl.LOCK_NB)
+    except OSError:  # replaced right now: read anyway, the swap itself is atomic
+        fh.close()
+        return None
+    return fh
+
+
 def read_store_attrs(path: str | Path) -> dict | None:
     """The attributes of a prepared store at ``path``, or None if it is not one."""
     meta = Path(path) / "zarr.json"
@@ -306,6 +333,7 @@ class PreparedStore:
 
     def __init__(self, path: Path, group):
         self.path = Path(path)
+        self._readers = reader_lock(self.path)  # held while this object lives
         self._group = group
         self.attrs: dict = dict(group.attrs)
 
