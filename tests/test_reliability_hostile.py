@@ -472,3 +472,22 @@ def test_a_npy_header_declaring_more_than_the_file_holds_is_refused(tmp_path, ca
     code, _, err = cli(capsys, "evaluate", "--pred", path, "--gt", gt)
     assert code == 2
     assert "declares 50400000000 bytes of data but the file holds 80" in one_error_line(err)
+
+
+@pytest.mark.parametrize(
+    ("key", "value"), [("handbench_store", "x"), ("num_frames", None), ("config", [1])]
+)
+def test_damaged_store_attributes_are_one_line(chain, tmp_path, capsys, key, value):
+    import json
+    import shutil
+
+    store = tmp_path / "s.zarr"
+    shutil.copytree(chain / "stores/hands2017-test.zarr", store)
+    doc = json.loads((store / "zarr.json").read_text())
+    doc["attributes"][key] = value
+    (store / "zarr.json").write_text(json.dumps(doc))
+    for args in (["info", store], ["evaluate", "--pred", chain / "pred.txt", "--gt", store]):
+        code, _, err = cli(capsys, *args)
+        assert code == 2
+        line = one_error_line(err)
+        assert line.startswith(f"error: {store}/zarr.json: the attribute {key} is "), line

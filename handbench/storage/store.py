@@ -514,7 +514,15 @@ def open_prepared(path: str | Path, *, allow_incomplete: bool = False) -> Prepar
     attrs = read_store_attrs(path)
     if attrs is None:
         raise HandbenchError(f"{path}: not a handbench prepared store (no handbench zarr.json)")
-    if int(attrs["handbench_store"]) > STORE_FORMAT:
+    for key, kinds in _ATTR_TYPES.items():
+        value = attrs.get(key)
+        if not isinstance(value, kinds) or (isinstance(value, bool) and bool not in kinds):
+            shown = json.dumps(value)[:80]
+            raise HandbenchError(
+                f"{path}/zarr.json: the attribute {key} is {shown}, not what handbench wrote "
+                "(the store is damaged); prepare it again with --overwrite"
+            )
+    if attrs["handbench_store"] > STORE_FORMAT:
         raise HandbenchError(
             f"{path}: store format {attrs['handbench_store']} is newer than this handbench "
             f"understands ({STORE_FORMAT}); upgrade handbench"
@@ -530,6 +538,25 @@ def open_prepared(path: str | Path, *, allow_incomplete: bool = False) -> Prepar
             f"{path}: the store is damaged ({broken}); prepare it again with --overwrite"
         )
     return PreparedStore(path, _open_group(path, mode="r"))
+
+
+#: The group attributes every reader relies on, with their JSON types (see the module notes).
+_ATTR_TYPES: dict[str, tuple[type, ...]] = {
+    "handbench_store": (int,),
+    "dataset": (str,),
+    "split": (str,),
+    "layout": (str,),
+    "num_frames": (int,),
+    "num_points": (int,),
+    "num_joints": (int,),
+    "chunk_frames": (int,),
+    "has_joints": (bool,),
+    "norm_scale_mm": (int, float),
+    "config": (dict,),
+    "config_hash": (str,),
+    "center_source_names": (list,),
+    "skipped": (list, type(None)),
+}
 
 
 def _folder_bytes(path: Path) -> int:
