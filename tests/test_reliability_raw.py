@@ -333,3 +333,15 @@ def test_a_byte_order_mark_before_the_annotations_is_accepted(dataset, tree, tmp
     extra = ["-O", "test_subjects=3"] if dataset == "bighand" else []
     prepare_ok(*args_for(dataset, root, out), *extra)
     assert open_prepared(out).skipped == []
+
+
+def test_absurd_annotation_values_are_named_with_their_line(tree, tmp_path, capsys):
+    """1e308 is a float, but no sensor's: it overflowed the centre to inf, with warnings."""
+    root = tree("hands2017")
+    ann = _annotation("hands2017", root)
+    lines = ann.read_text().splitlines(keepends=True)
+    name = lines[1].split("\t")[0]
+    lines[1] = name + "\t" + "\t".join(["1e308"] * 63) + "\n"
+    ann.write_text("".join(lines))
+    line = prepare_error(capsys, *args_for("hands2017", root, tmp_path / "s.zarr"))
+    assert line.startswith(f"error: {ann}:2: a value beyond +-1e+06 mm"), line

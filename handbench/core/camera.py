@@ -23,6 +23,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
+#: Largest magnitude a coordinate may have (mm, or pixels for u v): 1 km is far beyond any depth
+#: sensor's range, and keeps every error and mean finite (63 values of 1e154 overflow to inf).
+#: Annotation, prediction and ground-truth files holding more are refused with the line.
+MAX_ABS_COORDINATE = 1e6
+
 
 @dataclass(frozen=True)
 class Intrinsics:

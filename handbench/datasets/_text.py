@@ -25,8 +25,9 @@ from pathlib import Path
 import numpy as np
 
 from handbench.core.atomic import NotRegularFile, open_regular, read_regular
+from handbench.core.camera import MAX_ABS_COORDINATE
 from handbench.datasets.base import FrameRecord
-from handbench.errors import HandbenchError, InputFormatError
+from handbench.errors import HandbenchError, InputFormatError, quote
 
 ON_ERROR_CHOICES = ("raise", "skip")
 
@@ -161,9 +162,11 @@ def _parse_numbers(rest: str, num_values: int) -> tuple[np.ndarray | None, str]:
         vals = np.array([float(t) for t in tokens], dtype=np.float64)
     except ValueError:
         bad = next(t for t in tokens if not _is_float(t))
-        return None, f"{bad!r} is not a number"
+        return None, f"{quote(bad)} is not a number"
     if not np.all(np.isfinite(vals)):
         return None, "non-finite value (nan or inf)"
+    if not np.all(np.abs(vals) <= MAX_ABS_COORDINATE):
+        return None, f"a value beyond +-{MAX_ABS_COORDINATE:g} mm: no sensor sees that far"
     return vals, ""
 
 
@@ -264,7 +267,9 @@ def _bulk_numbers(rests: list[str], num_values: int) -> np.ndarray | None:
             values = np.loadtxt(rests, dtype=np.float64, ndmin=2, comments=None)
     except ValueError:
         return None
-    if values.shape != (len(rests), num_values) or not np.all(np.isfinite(values)):
+    if values.shape != (len(rests), num_values) or not np.all(
+        np.abs(values) <= MAX_ABS_COORDINATE  # also NaN and inf: the per-line path names them
+    ):
         return None
     return values
 

@@ -57,7 +57,13 @@ from pathlib import Path
 import numpy as np
 
 from handbench.core.atomic import NotRegularFile, atomic_write_text, open_regular, read_regular
-from handbench.core.camera import CAMERAS, native_to_canonical, uvd_to_xyz, xyz_to_uvd
+from handbench.core.camera import (
+    CAMERAS,
+    MAX_ABS_COORDINATE,
+    native_to_canonical,
+    uvd_to_xyz,
+    xyz_to_uvd,
+)
 from handbench.core.joints import DATASET_EVAL_LAYOUT, DATASET_LAYOUT, convert_joints, get_layout
 from handbench.errors import HandbenchError, InputFormatError, quote
 from handbench.evaluation.metrics import as_str_array
@@ -93,9 +99,6 @@ HANDS2017_TEST_DIR = "frame/images"
 UTF8_BOM = b"\xef\xbb\xbf"
 #: Blocks of about this many bytes are parsed at once (cut at line ends).
 BLOCK_BYTES = 8 << 20
-#: Largest magnitude a coordinate may have (mm, or pixels for u v): 1 km is far beyond any depth
-#: sensor's range, and keeps every error and mean finite (63 values of 1e154 overflow to inf).
-MAX_ABS_COORDINATE = 1e6
 
 _NYU_TEST_ID = re.compile(r"test/depth_1_(\d{7})\.png")
 
@@ -600,6 +603,8 @@ def _npy_declared_bytes(data: bytes) -> tuple[int, int] | None:
         read = fmt.read_array_header_1_0 if version == (1, 0) else fmt.read_array_header_2_0
         shape, _, dtype = read(fh)
     except Exception:  # np.load reports a damaged header (or a version 3) itself
+        return None
+    if dtype.hasobject:  # a pickle, whose size the header does not give: np.load refuses it
         return None
     count = 1
     for dim in shape:
