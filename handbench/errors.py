@@ -42,6 +42,9 @@ class InputFormatError(HandbenchError):
         if line is not None:
             where += f":{line}"
         if frame is not None:
-            shown = str(frame) if len(str(frame)) <= QUOTE_CHARS else quote(frame)
+            text = str(frame)
+            # Quoted (escaped) unless short and printable: a name from a file must not send
+            # the terminal control sequences.
+            shown = text if len(text) <= QUOTE_CHARS and text.isprintable() else quote(text)
             where += f" (frame {shown})"
         super().__init__(f"{where}: {message}")

@@ -345,3 +345,22 @@ def test_absurd_annotation_values_are_named_with_their_line(tree, tmp_path, caps
     ann.write_text("".join(lines))
     line = prepare_error(capsys, *args_for("hands2017", root, tmp_path / "s.zarr"))
     assert line.startswith(f"error: {ann}:2: a value beyond +-1e+06 mm"), line
+
+
+def test_absurd_joint_data_mat_values_are_one_line(tree, tmp_path, capsys):
+    import scipy.io
+
+    root = tree("nyu")
+    mat = root / "train/joint_data.mat"
+    doc = scipy.io.loadmat(str(mat))
+    doc["joint_xyz"][:, 1] = 1e308  # frame 2: finite, but no sensor's
+    scipy.io.savemat(str(mat), {k: v for k, v in doc.items() if not k.startswith("__")})
+    line = prepare_error(capsys, *args_for("nyu", root, tmp_path / "s.zarr"))
+    assert line.startswith(f"error: {mat}: joint_xyz of frame 2 holds NaN, inf or values beyond")
+
+
+def test_a_frame_name_with_terminal_control_characters_is_escaped_in_messages():
+    from handbench.errors import InputFormatError
+
+    message = str(InputFormatError("a.txt", "bad", line=3, frame="x\x1b[2Jy"))
+    assert message == "a.txt:3 (frame 'x\\x1b[2Jy'): bad"

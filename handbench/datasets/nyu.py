@@ -28,7 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from handbench.core.atomic import NotRegularFile, open_regular
-from handbench.core.camera import CAMERAS, native_to_canonical
+from handbench.core.camera import CAMERAS, MAX_ABS_COORDINATE, native_to_canonical
 from handbench.core.joints import NYU14, NYU36
 from handbench.datasets._text import (
     check_on_error,
@@ -170,6 +170,13 @@ def load_joint_xyz(mat_path: Path) -> np.ndarray:
     if xyz.ndim != 4 or xyz.shape[0] != NUM_VIEWS or xyz.shape[2:] != (NYU36.num_joints, 3):
         raise InputFormatError(
             mat_path, f"joint_xyz has shape {xyz.shape}, expected (3, frames, 36, 3)"
+        )
+    bad = np.flatnonzero(~(np.abs(xyz) <= MAX_ABS_COORDINATE).all(axis=(0, 2, 3)))  # NaN too
+    if bad.size:
+        raise InputFormatError(
+            mat_path,
+            f"joint_xyz of frame {bad[0] + 1} holds NaN, inf or values beyond "
+            f"+-{MAX_ABS_COORDINATE:g} mm ({bad.size} frames); the file is damaged: re-extract it",
         )
     return xyz
 

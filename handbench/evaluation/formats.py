@@ -650,7 +650,12 @@ def _read_npy(path, data: bytes, allowed_joints) -> JointsFile:
     return JointsFile(str(path), "npy", array)
 
 
-def read_zip_member(path, name: str, *, max_bytes: int = 4 << 30) -> bytes:
+#: Most bytes :func:`read_zip_member` unpacks by default: the official HANDS2017 test set
+#: (295,510 frames) at 2048 bytes per line, more than any writer's precision needs.
+MAX_MEMBER_BYTES = 2048 * 295_510
+
+
+def read_zip_member(path, name: str, *, max_bytes: int = MAX_MEMBER_BYTES) -> bytes:
     """The bytes of ``name`` at the root of zip ``path``, with one-line errors.
 
     ``max_bytes`` bounds what is unpacked by the size the member declares, before reading it
