@@ -43,6 +43,7 @@ def test_line_count_mismatch_names_file_and_counts(tmp_path):
         ("a b c", "not numbers"),
         ("1 2 -5", "z <= 0"),
         ("nan 1 2", "not finite"),
+        ("1e308 1 300", "beyond +-1e+06 mm"),  # finite, but it overflows the crop to inf
         ("1 2 3 4", "expected 'x y z'"),
         ("", "expected 'x y z'"),
     ],

@@ -13,14 +13,13 @@ downstream joins centres by frame id.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
 
 from handbench.core.atomic import read_regular
-from handbench.core.camera import Intrinsics, native_to_canonical
+from handbench.core.camera import MAX_ABS_COORDINATE, Intrinsics, native_to_canonical
 from handbench.errors import HandbenchError, InputFormatError
 
 #: The word a centre file uses for a frame without a centre.
@@ -84,10 +83,11 @@ def read_centers(
             raise InputFormatError(
                 path, f"not numbers: {line.strip()[:60]!r}", line=number, frame=frame_id
             ) from None
-        if not all(math.isfinite(v) for v in xyz) or xyz[2] <= 0:
+        if not all(abs(v) <= MAX_ABS_COORDINATE for v in xyz) or xyz[2] <= 0:  # NaN too
             raise InputFormatError(
                 path,
-                f"centre {line.strip()[:60]!r} is not finite or has z <= 0 (z is the depth in mm)",
+                f"centre {line.strip()[:60]!r} is not finite, beyond +-{MAX_ABS_COORDINATE:g} mm "
+                "or has z <= 0 (z is the depth in mm)",
                 line=number,
                 frame=frame_id,
             )
