@@ -407,22 +407,24 @@ def test_skipped_frames_flow_through_predict_evaluate_and_submit(chain, tmp_path
 
 
 # --- one writer per output ----------------------------------------------------------------------
-def test_a_prediction_file_or_zip_being_written_is_not_written_by_a_second_command(
-    chain, tmp_path, capsys
-):
-    """The lock a running predict / submit holds (taken here, as another process would: flock
-    locks conflict between open files, in one process too) refuses a second writer."""
+def test_an_output_being_written_is_not_written_by_a_second_command(chain, tmp_path, capsys):
+    """The lock a running predict / submit / evaluate --plot / export holds (taken here, as
+    another process would: flock locks conflict between open files, in one process too)
+    refuses a second writer."""
     import os
 
     from handbench.pipeline import StoreLock
 
-    pred, zip_ = tmp_path / "p.txt", tmp_path / "s.zip"
+    pred, zip_, plot, h5 = (tmp_path / n for n in ("p.txt", "s.zip", "c.png", "s.h5"))
     bbox = chain / "raw/frame/BoundingBox.txt"
     for command, out, args in [
         ("predict", pred, ["predict", "--model", chain / "model", "--data",
                            chain / "stores/hands2017-test.zarr", "--out", pred, "-q"]),
         ("submit", zip_, ["submit", "hands2017", "--pred", chain / "pred.txt", "--out", zip_,
                           "--bbox-file", bbox]),
+        ("evaluate --plot", plot, ["evaluate", "--pred", chain / "pred.txt", "--gt",
+                                   chain / "stores/hands2017-test.zarr", "--plot", plot]),
+        ("export", h5, ["export", chain / "stores/hands2017-test.zarr", "--hdf5", h5]),
     ]:  # fmt: skip
         with StoreLock(out, command=command).acquire():
             code, _, err = cli(capsys, *args)

@@ -154,6 +154,9 @@ def evaluate(
     click.echo(to_json(results) if as_json else format_table(results))
     if plot is not None:
         from handbench.evaluation.plots import write_plots
+        from handbench.pipeline import StoreLock
 
-        for path in write_plots(results, plot):
+        with StoreLock(plot, command="evaluate --plot").acquire():  # one writer per figure set
+            written = write_plots(results, plot)
+        for path in written:
             click.echo(f"wrote {path}", err=as_json)
