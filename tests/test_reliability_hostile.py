@@ -493,3 +493,26 @@ def test_damaged_store_attributes_are_one_line(chain, tmp_path, capsys, key, val
         assert code == 2
         line = one_error_line(err)
         assert line.startswith(f"error: {store}/zarr.json: the attribute {key} is "), line
+
+
+def test_a_uvd_file_cannot_leave_out_a_frame_without_a_centre(tmp_path, capsys):
+    """uvd lines are matched by order: predict refuses, naming the format that leaves it out."""
+    raw, stores = tmp_path / "raw", tmp_path / "stores"
+    assert (
+        cli(capsys, "synth", "nyu", "--out", raw, "--frames", 4, "--test-frames", 3, "-q")[0] == 0
+    )
+    image = raw / "test/depth_1_0000002.png"
+    image.write_bytes(image.read_bytes()[:300])  # no depth: no centre of mass
+    code, _, err = cli(capsys, "prepare", "nyu", "--root", raw, "--out", stores, "--points", 32,
+                       "--center-source", "com", "--on-error", "skip", "-q")  # fmt: skip
+    assert code == 0, err
+    code, _, err = cli(capsys, "train", "--data", stores / "nyu-train.zarr", "--out",
+                       tmp_path / "m", "--estimator", "mean-pose", "-q")  # fmt: skip
+    assert code == 0, err
+    code, _, err = cli(capsys, "predict", "--model", tmp_path / "m", "--data",
+                       stores / "nyu-test.zarr", "--out", tmp_path / "p.txt", "--format", "uvd",
+                       "-q")  # fmt: skip
+    assert code == 2 and not (tmp_path / "p.txt").exists()
+    line = one_error_line(err)
+    assert "1 skipped frames have no reference centre (first: test/depth_1_0000002.png)" in line
+    assert line.endswith("write --format xyz, which leaves them out")

@@ -477,6 +477,13 @@ def _predict(est, data_path, out, fmt, points, batch_size, seed, quiet):
     # image could not be read) has no prediction at all: left out, so evaluate leaves it out
     # of the scores and submit asks what to put there.
     placed = np.isfinite(joints_mm).all(axis=(1, 2))
+    if fmt != "xyz" and not placed.all():
+        first = store.frame_ids[int(np.flatnonzero(~placed)[0])]
+        raise HandbenchError(
+            f"{data_path}: {int((~placed).sum())} skipped frames have no reference centre "
+            f"(first: {first}), and a {fmt} file matches frames by line: write --format xyz, "
+            "which leaves them out"
+        )
     skipped = int((~predicted).sum())
     if skipped:
         centreless = int((~placed).sum())
@@ -489,13 +496,6 @@ def _predict(est, data_path, out, fmt, points, batch_size, seed, quiet):
     if fmt == "xyz":
         write_predictions(
             out, store.frame_ids[placed], joints_mm[placed], dataset=store.dataset, layout=layout
-        )
-    elif not placed.all():
-        first = store.frame_ids[int(np.flatnonzero(~placed)[0])]
-        raise HandbenchError(
-            f"{data_path}: {int((~placed).sum())} skipped frames have no reference centre "
-            f"(first: {first}), and a {fmt} file matches frames by line: write --format xyz, "
-            "which leaves them out"
         )
     else:
         write_community(out, joints_mm, dataset=store.dataset, layout=layout)
