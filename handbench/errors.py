@@ -5,6 +5,18 @@ Every error caused by the user's input (a missing file, a malformed line, a wron
 do. The CLI prints it as ``error: <message>`` and exits with status 2, never with a traceback.
 """
 
+#: Characters of user-supplied text (a frame name, a token) a message quotes at most: a hostile
+#: file must not turn one error line into megabytes.
+QUOTE_CHARS = 80
+
+
+def quote(text) -> str:
+    """``repr(text)``, cut to :data:`QUOTE_CHARS` characters with the full length said."""
+    text = str(text)
+    if len(text) <= QUOTE_CHARS:
+        return repr(text)
+    return f"{text[:QUOTE_CHARS]!r}... ({len(text)} characters)"
+
 
 class HandbenchError(Exception):
     """An error in the user's input or environment, with a one-line, actionable message."""
@@ -30,5 +42,9 @@ class InputFormatError(HandbenchError):
         if line is not None:
             where += f":{line}"
         if frame is not None:
-            where += f" (frame {frame})"
+            text = str(frame)
+            # Quoted (escaped) unless short and printable: a name from a file must not send
+            # the terminal control sequences.
+            shown = text if len(text) <= QUOTE_CHARS and text.isprintable() else quote(text)
+            where += f" (frame {shown})"
         super().__init__(f"{where}: {message}")

@@ -47,6 +47,7 @@ import json
 import math
 import multiprocessing
 import os
+import select
 import shutil
 import sys
 import threading
@@ -59,9 +60,10 @@ from pathlib import Path
 import numpy as np
 
 from handbench import __version__
+from handbench.core.atomic import exchange_paths, write_error
 from handbench.core.camera import Intrinsics
 from handbench.datasets.base import CorpusSpec, FrameRecord
-from handbench.errors import HandbenchError, InputFormatError
+from handbench.errors import HandbenchError, InputFormatError, quote
 from handbench.preprocess.crop import (
     CENTER_SOURCES,
     FAST_CROP_DTYPES,
@@ -480,10 +482,19 @@ def _exit_without(parent_pid: int, ppid: int) -> None:
     """End this worker once the prepare that started it is gone (killed, even by SIGKILL).
 
     A pool worker otherwise waits for its next task forever: it holds both ends of the task
-    queue's pipe, so it never sees end-of-file. Its parent process (the forkserver, which exits
-    with the prepare, or the prepare itself) changing is the sign; the chunk it was writing has
-    no done flag, so the rerun redoes it.
+    queue's pipe, so it never sees end-of-file. The sign is the prepare exiting: a pidfd of it
+    turns readable then (Linux 5.3+), also while it is a zombie its caller has not reaped yet
+    (``kill(pid, 0)`` still succeeds on a zombie). Elsewhere the worker polls: its parent
+    process changing, or the prepare no longer running. The chunk it was writing has no done
+    flag, so the rerun redoes it.
     """
+    try:
+        pidfd = os.pidfd_open(parent_pid)
+    except (AttributeError, OSError):  # not Linux 5.3+, or the prepare is already gone
+        pidfd = None
+    if pidfd is not None:
+        select.select([pidfd], [], [])
+        os._exit(1)
     while True:
         time.sleep(WATCH_PARENT_S)
         if os.getppid() != ppid or not _alive(parent_pid):
@@ -596,10 +607,7 @@ def _process_chunk(job, chunk, start, records, centers, arrays=None) -> _ChunkRe
     try:
         st.write_frames(arrays, start, out)
     except OSError as exc:  # disk full, permissions: the user's to fix, then resume
-        raise HandbenchError(
-            f"cannot write to {job.store}: {exc.strerror or exc}; fix this and rerun the same "
-            "command to resume"
-        ) from None
+        raise write_error(job.store, exc) from None
     if _AFTER_WRITE_HOOK is not None:
         _AFTER_WRITE_HOOK(chunk)
     return _ChunkResult(chunk, n)
@@ -706,16 +714,20 @@ def _load(job: _Job, record: FrameRecord, rows: int | None = None) -> np.ndarray
 
 
 class StoreLock:
-    """A non-blocking ``flock`` on a file next to the store (released when the process dies).
+    """A non-blocking ``flock`` on a file next to an output (released when the process dies).
 
-    Lock files sit beside the store (``.NAME.lock`` ...) rather than inside it, so that
-    ``--overwrite`` can delete the store while holding the lock.
+    Lock files sit beside the output (``.NAME.lock`` ...) rather than inside it, so that
+    ``--overwrite`` can replace the output while holding the lock. Stores and model folders
+    (``handbench train``, ``command="train"``) are locked this way.
     """
 
-    def __init__(self, store: Path, suffix: str = "lock", *, shared: bool = False):
+    def __init__(
+        self, store: Path, suffix: str = "lock", *, shared: bool = False, command: str = "prepare"
+    ):
         self.path = store.parent / f".{store.name}.{suffix}"
         self.store = store
         self.shared = shared
+        self.command = command
         self._fh = None
 
     def acquire(self, *, blocking: bool = False) -> StoreLock:
@@ -723,8 +735,11 @@ class StoreLock:
             import fcntl
         except ImportError:  # not POSIX: no locking (documented)
             return self
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        fh = open(self.path, "a+")  # noqa: SIM115 (held until release)
+        try:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            fh = open(self.path, "a+")  # noqa: SIM115 (held until release)
+        except OSError as exc:  # a read-only or full folder: nothing can be written there
+            raise write_error(self.path.parent, exc) from None
         mode = fcntl.LOCK_SH if self.shared else fcntl.LOCK_EX
         try:
             fcntl.flock(fh.fileno(), mode | (0 if blocking else fcntl.LOCK_NB))
@@ -733,8 +748,8 @@ class StoreLock:
             pid = fh.read().strip() or "?"
             fh.close()
             raise HandbenchError(
-                f"another handbench prepare (pid {pid}) is writing {self.store}; wait for it to "
-                "finish, or stop it and rerun this command to resume"
+                f"another handbench {self.command} (pid {pid}) is writing {self.store}; wait for "
+                "it to finish, or stop it and rerun this command to resume"
             ) from None
         fh.seek(0)
         fh.truncate()
@@ -786,6 +801,17 @@ def _check_output(out: Path, records: Sequence[FrameRecord]) -> None:
             )
 
 
+def _image_stats(records: Sequence[FrameRecord]) -> np.ndarray:
+    """(F, 2) int64 size and modification time (ns) of each frame's depth image, -1 where it
+    cannot be read: cheap, and it changes when an image is replaced."""
+    out = np.full((len(records), 2), -1, np.int64)
+    for k, record in enumerate(records):
+        with contextlib.suppress(OSError, ValueError):
+            info = os.stat(record.depth_path)
+            out[k] = info.st_size, info.st_mtime_ns
+    return out
+
+
 def _inputs_hash(records, centers, spec: CorpusSpec) -> str:
     """SHA-256 (16 hex) of everything the records and centres contribute to the store."""
     h = hashlib.sha256()
@@ -800,12 +826,27 @@ def _inputs_hash(records, centers, spec: CorpusSpec) -> str:
     return h.hexdigest()[:16]
 
 
+def _not_utf8(text: str) -> bool:
+    try:
+        text.encode("utf-8")
+    except UnicodeEncodeError:
+        return True
+    return False
+
+
 def _validate_records(records, spec: CorpusSpec, config: PrepareConfig, centers_mm) -> list:
     """Check the inputs before anything is written; returns each frame's reference centre."""
     if not records:
         raise HandbenchError(f"no frames to prepare for {config.dataset} {config.split}")
     seen: set[str] = set()
     for record in records:
+        if _not_utf8(f"{record.frame_id}{record.subject}"):
+            # A name the file system holds as bytes (os.fsdecode's surrogates): a store keeps
+            # ids as UTF-8 text.
+            raise HandbenchError(
+                f"the raw file name {str(record.depth_path)!a} is not UTF-8 text; rename it "
+                "(e.g. with convmv from its encoding) and rerun"
+            )
         if record.frame_id in seen:
             raise HandbenchError(
                 f"frame {record.frame_id} is listed twice ({record.source or record.depth_path}); "
@@ -904,31 +945,90 @@ def _differences(stored: dict, config: PrepareConfig) -> str:
     return ", ".join(diffs) or "same options, other handbench version"
 
 
-def _check_existing(out: Path, attrs: dict, config: PrepareConfig, inputs_hash: str) -> None:
-    """An existing store must match the requested configuration and inputs."""
+def _check_existing(
+    out: Path,
+    attrs: dict,
+    config: PrepareConfig,
+    inputs_hash: str,
+    image_stats: np.ndarray,
+    remedy: str,
+) -> None:
+    """An existing store must be whole and match the requested configuration and inputs, the
+    depth image files included; ``remedy`` is what the messages tell the user to do."""
+    damage = st.damage(out)
+    if damage:
+        raise HandbenchError(f"{out}: the store is damaged ({damage}); {remedy}")
     if attrs.get("config_hash") != config.hash():
         raise HandbenchError(
             f"{out} was prepared with a different configuration "
-            f"({_differences(attrs.get('config', {}), config)}); rerun with --overwrite to "
-            "replace it, or choose another --out"
+            f"({_differences(attrs.get('config', {}), config)}); {remedy}, or choose another "
+            "--out"
         )
     if attrs.get("inputs_hash") != inputs_hash:
         raise HandbenchError(
             f"{out} was prepared from different input frames (annotations, frame list or "
-            "centres changed); rerun with --overwrite to replace it, or choose another --out"
+            f"centres changed); {remedy}, or choose another --out"
+        )
+    changed = st.changed_images(out, image_stats)
+    if changed is not None:
+        raise HandbenchError(
+            f"{out}: the depth image of frame {quote(changed)} changed (size or modification "
+            f"time) since the store was {'prepared' if attrs.get('complete') else 'started'}; "
+            f"{remedy}"
         )
     if attrs.get("complete"):
         return
     if attrs.get("version") != __version__:
         raise HandbenchError(
             f"{out} was started by handbench {attrs.get('version')}, this is {__version__}; "
-            "rerun with --overwrite to prepare it again with this version"
+            f"{remedy} with this version"
         )
     if attrs.get("sampler") != SAMPLER:
         raise HandbenchError(
             f"{out} was started by an earlier handbench that sampled points with another "
-            "generator; rerun with --overwrite to prepare it again with this version"
+            f"generator; {remedy} with this version"
         )
+
+
+def _staging(out: Path) -> Path:
+    """Where ``--overwrite`` builds the successor of the store ``out`` (the rerun of an
+    interrupted ``--overwrite`` resumes it there)."""
+    return out.parent / f".{out.name}.overwrite"
+
+
+def _swap_in(staging: Path, out: Path) -> Path:
+    """Put the complete store ``staging`` in the place of ``out`` in one step, then delete the
+    old store (first moved to a name no run reads, so a kill while deleting leaves no half
+    store under a name a rerun trusts). Returns ``out``.
+
+    Refused while another command reads ``out`` (see :func:`handbench.storage.store.reader_lock`:
+    a training would go on with other data); the rerun finds the new store complete and swaps.
+    """
+    try:
+        import fcntl
+    except ImportError:  # not POSIX: no locking (documented)
+        fcntl = None
+    readers = None
+    if fcntl is not None:
+        readers = open(st.readers_file(out), "a+")  # noqa: SIM115 (closed below)
+        try:
+            fcntl.flock(readers.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            readers.close()
+            raise HandbenchError(
+                f"{out} is being read by another handbench command (train, predict, evaluate, "
+                f"info ...); its successor is complete in {staging.name} beside it: rerun this "
+                "command once that one has finished, to put it in place"
+            ) from None
+    try:
+        exchange_paths(staging, out)
+    finally:
+        if readers is not None:
+            readers.close()
+    doomed = out.parent / f".{out.name}.removing-{os.getpid()}"
+    os.rename(staging, doomed)
+    shutil.rmtree(doomed, ignore_errors=True)
+    return out
 
 
 def _create_atomically(out: Path, **create_args) -> dict:
@@ -945,7 +1045,11 @@ def _create_atomically(out: Path, **create_args) -> dict:
             shutil.rmtree(stale, ignore_errors=True)
     tmp = out.parent / f".{out.name}.creating-{os.getpid()}"
     shutil.rmtree(tmp, ignore_errors=True)
-    st.create_store(tmp, **create_args)
+    try:
+        st.create_store(tmp, **create_args)
+    except OSError as exc:  # disk full, read-only: nothing is left behind
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise write_error(out, exc) from None
     try:
         os.rename(tmp, out)  # atomic; replaces an empty folder, fails on a non-empty one
     except OSError:
@@ -961,13 +1065,17 @@ def _create_atomically(out: Path, **create_args) -> dict:
 
 
 def _alive(pid: int) -> bool:
+    """Whether process ``pid`` runs (a zombie, exited but not reaped, does not)."""
     try:
         os.kill(pid, 0)
     except ProcessLookupError:
         return False
     except PermissionError:  # someone else's process
         return True
-    return True
+    try:  # Linux: the state after the command name in /proc/PID/stat; Z is a zombie
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
+    except (OSError, IndexError):
+        return True
 
 
 def _chunks_of_shard(num_chunks: int, shard: tuple[int, int] | None) -> np.ndarray:
@@ -1055,6 +1163,12 @@ def prepare_store(
     centers = _validate_records(records, spec, config, centers_mm)
     _check_output(out, records)
     inputs_hash = _inputs_hash(records, centers, spec)
+    image_stats = _image_stats(records)
+    remedy = (
+        "rerun with --overwrite to replace it"
+        if shard is None
+        else f"delete {out} once, then start the shards again"  # --overwrite is refused
+    )
     job = _Job(
         str(out),
         spec.load_depth,
@@ -1073,13 +1187,25 @@ def prepare_store(
     else:
         main = StoreLock(out, shared=True).acquire()
         locks = [main, StoreLock(out, f"shard-{shard[0]}-of-{shard[1]}.lock").acquire()]
+    stack = contextlib.ExitStack()
     try:
-        stack = contextlib.ExitStack()
+        for stale in out.parent.glob(f".{out.name}.removing-*"):
+            shutil.rmtree(stale, ignore_errors=True)  # an old store a killed _swap_in deleted
         attrs = st.read_store_attrs(out)
+        target = out
         if attrs is not None and overwrite:
-            _say(progress, f"overwriting {out}")
-            shutil.rmtree(out)
-            attrs = None
+            # The old store stays whole until its successor is complete (_swap_in).
+            target = _staging(out)
+            _say(progress, f"overwriting {out} (building {target.name} beside it)")
+            attrs = st.read_store_attrs(target)
+            try:
+                if attrs is not None:
+                    _check_existing(target, attrs, config, inputs_hash, image_stats, remedy)
+            except HandbenchError:  # an earlier --overwrite with other options: start again
+                attrs = None
+            if attrs is None:
+                shutil.rmtree(target, ignore_errors=True)
+            job = dataclasses.replace(job, store=str(target))
         pool = None
         if attrs is None:
             # A new store: its worker processes start (fork, import, initialise) while it is
@@ -1088,19 +1214,22 @@ def prepare_store(
             if workers > 1 and new_chunks > 1:
                 pool = stack.enter_context(_start_pool(job, min(workers, new_chunks)))
             attrs = _create_atomically(
-                out,
+                target,
                 frame_ids=[r.frame_id for r in records],
                 subjects=[r.subject for r in records],
+                image_stats=image_stats,
                 num_points=config.num_points,
                 num_joints=spec.layout.num_joints,
                 attrs=_store_attrs(records, spec, config, inputs_hash),
                 chunk_frames=chunk_frames,
             )
-        _check_existing(out, attrs, config, inputs_hash)
+        _check_existing(target, attrs, config, inputs_hash, image_stats, remedy)
         if attrs.get("complete"):
+            if target != out:
+                return _swap_in(target, out)
             _say(progress, f"already prepared: {out} (use --overwrite to redo it)")
             return out
-        group = st._open_group(out, mode="r+")
+        group = st._open_group(target, mode="r+")
         chunk = int(group.attrs["chunk_frames"])
         num_chunks = -(-len(records) // chunk)
         mine = _chunks_of_shard(num_chunks, shard)
@@ -1115,7 +1244,8 @@ def prepare_store(
                 job, group, records, centers, todo, chunk, workers, progress, total, remaining, pool
             )
         if shard is None:
-            return _finalize(out, group)
+            _finalize(target, group)
+            return out if target == out else _swap_in(target, out)
         _say(
             progress,
             f"shard {shard[0]}/{shard[1]} of {out} done; finalise once every shard has finished",
@@ -1162,7 +1292,10 @@ def _run_chunks(
         if result.error is not None:
             errors.append(result)
             return
-        st.mark_done(group, result.chunk)
+        try:
+            st.mark_done(group, result.chunk)
+        except OSError as exc:  # the chunk is written but not marked: the rerun redoes it
+            raise write_error(job.store, exc) from None
         bar.update(result.frames)
 
     try:

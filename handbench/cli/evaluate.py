@@ -169,6 +169,12 @@ def evaluate(
         joints=_split_list(joints),
     )
     for result in results:
+        if result.get("excluded_frames"):
+            click.echo(
+                f"note: {result['gt']}: {result['excluded_frames']} frames skipped by `handbench "
+                "prepare` have no ground truth or no reference centre; they are not scored",
+                err=True,
+            )
         if result.get("ignored_frames"):
             click.echo(
                 f"note: {result['pred']}: ignored {result['ignored_frames']} predictions "
@@ -181,6 +187,9 @@ def evaluate(
         click.echo(format_table(results, style=table_style, within_mm=within_mm or (20, 40)))
     if plot is not None:
         from handbench.evaluation.plots import write_plots
+        from handbench.pipeline import StoreLock
 
-        for path in write_plots(results, plot, curve=curve):
+        with StoreLock(plot, command="evaluate --plot").acquire():  # one writer per figure set
+            written = write_plots(results, plot, curve=curve)
+        for path in written:
             click.echo(f"wrote {path}", err=as_json)

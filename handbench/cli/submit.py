@@ -55,7 +55,13 @@ def submit():
 @click.option("--test-list", type=click.Path(path_type=Path), default=None, help=_LIST_HELP)
 @click.option("--bbox-file", type=click.Path(path_type=Path), default=None, help=_BBOX_HELP)
 @click.option("--store", type=click.Path(path_type=Path), default=None, help=_STORE_HELP)
-def hands2017(pred, out, fmt, frames, test_list, bbox_file, store):
+@click.option(
+    "--fill-missing",
+    is_flag=True,
+    help="Write test frames without a prediction (frames prepare skipped without a reference "
+    "centre) as the mean predicted pose, instead of refusing.",
+)
+def hands2017(pred, out, fmt, frames, test_list, bbox_file, store, fill_missing):
     """Write the HANDS2017 frame-task Codalab zip from predictions, then check it.
 
     One line per test frame in index order: frame\\images\\image_D%08d.png, a TAB, then
@@ -69,6 +75,7 @@ def hands2017(pred, out, fmt, frames, test_list, bbox_file, store):
       handbench submit hands2017
       handbench submit hands2017 --pred preds.txt --out submission.zip
     """
+    from handbench.pipeline import StoreLock
     from handbench.submission.hands2017 import (
         check_submission,
         find_test_predictions,
@@ -84,7 +91,16 @@ def hands2017(pred, out, fmt, frames, test_list, bbox_file, store):
     if store is None and frames is None and test_list is None and bbox_file is None:
         store = predicted_store(pred)
     expected = {"frames": frames, "test_list": test_list, "bbox_file": bbox_file, "store": store}
-    written = write_submission_from_file(pred, out, fmt=fmt, **expected)
+    with StoreLock(out, command="submit").acquire():  # one writer per zip
+        written = write_submission_from_file(
+            pred, out, fmt=fmt, fill_missing=fill_missing, **expected
+        )
+    if written.filled:
+        click.echo(
+            f"warning: {written.filled} test frames had no prediction; written as the mean "
+            "predicted pose (--fill-missing)",
+            err=True,
+        )
     # Read back what was written, as `handbench submit check` would.
     report = check_submission(out, **expected)
     against = f" (frames of {store})" if store is not None else ""

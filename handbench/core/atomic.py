@@ -1,38 +1,128 @@
-"""Atomic file output: a reader never sees a half-written file.
+"""Atomic file output: a reader never sees a half-written file; and input that never blocks.
 
 Write to a temporary sibling, fsync, then ``os.replace`` over the target (atomic on POSIX and
-Windows within one file system).
+Windows within one file system). Read through :func:`open_regular`, which refuses a FIFO, a
+device or a socket where a file is expected instead of waiting on it forever.
 """
 
 from __future__ import annotations
 
 import contextlib
 import os
+import stat
 import tempfile
 from pathlib import Path
+
+from handbench.errors import HandbenchError
+
+#: What :func:`open_regular` calls a file that is not a regular one.
+_SPECIAL_KINDS = {
+    stat.S_IFIFO: "a FIFO",
+    stat.S_IFCHR: "a character device",
+    stat.S_IFBLK: "a block device",
+    stat.S_IFSOCK: "a socket",
+    stat.S_IFDIR: "a folder",
+}
+
+
+class NotRegularFile(OSError):
+    """:func:`open_regular` met a FIFO, device, socket or folder; ``str(exc)`` says which."""
+
+
+def open_regular(path: str | os.PathLike) -> int:
+    """Open ``path`` for reading and return the descriptor, never blocking on it.
+
+    The open itself does not wait (``O_NONBLOCK``: a FIFO without a writer would block a plain
+    open), and anything but a regular file is refused with :class:`NotRegularFile`.
+
+    Raises:
+        OSError: as ``os.open`` (missing file, permissions), or :class:`NotRegularFile`.
+    """
+    fd = os.open(path, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0))
+    mode = os.fstat(fd).st_mode
+    if not stat.S_ISREG(mode):
+        os.close(fd)
+        kind = _SPECIAL_KINDS.get(stat.S_IFMT(mode), "not a regular file")
+        raise NotRegularFile(f"is {kind}, not a regular file")
+    with contextlib.suppress(AttributeError):  # not on Windows, where O_NONBLOCK does not exist
+        os.set_blocking(fd, True)
+    return fd
+
+
+def read_regular(path: str | os.PathLike) -> bytes:
+    """The bytes of the regular file ``path`` (see :func:`open_regular`)."""
+    with open(open_regular(path), "rb") as fh:
+        return fh.read()
 
 
 @contextlib.contextmanager
 def atomic_path(path: str | os.PathLike, suffix: str = ""):
     """Yield a temporary path next to ``path``; on success it replaces ``path``.
 
-    On an exception the temporary file is removed and ``path`` is left as it was.
+    On an exception the temporary file is removed and ``path`` is left as it was. A failure to
+    write (a full disk, a read-only folder: any ``OSError``, also from the caller's writing into
+    the temporary path) becomes a one-line :class:`~handbench.errors.HandbenchError`.
     """
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=suffix + ".tmp", dir=path.parent)
-    os.close(fd)
-    # mkstemp creates the file 0600; give the result the mode a plain open() would have.
-    os.chmod(tmp, 0o666 & ~_current_umask())
+    tmp = None
     try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=suffix + ".tmp", dir=path.parent)
+        os.close(fd)
+        # mkstemp creates the file 0600; give the result the mode a plain open() would have.
+        os.chmod(tmp, 0o666 & ~_current_umask())
         yield Path(tmp)
         with open(tmp, "rb+") as fh:
             os.fsync(fh.fileno())
         os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(FileNotFoundError):
-            os.unlink(tmp)
+    except BaseException as exc:
+        if tmp is not None:
+            with contextlib.suppress(OSError):
+                os.unlink(tmp)
+        if isinstance(exc, OSError) and not isinstance(exc, NotRegularFile):
+            raise write_error(path, exc) from None
         raise
+
+
+def write_error(path: str | os.PathLike, exc: OSError) -> HandbenchError:
+    """The one-line error for an output that cannot be written (full disk, read-only ...)."""
+    return HandbenchError(
+        f"cannot write {path}: {exc.strerror or exc}; free some space or make the folder "
+        "writable, then rerun the same command"
+    )
+
+
+#: ``renameat2`` flag: exchange the two paths (Linux 3.15+, glibc 2.28+).
+_RENAME_EXCHANGE = 2
+_AT_FDCWD = -100
+
+
+def exchange_paths(a: str | os.PathLike, b: str | os.PathLike) -> None:
+    """Swap what the paths ``a`` and ``b`` name (two folders, say) in one atomic step.
+
+    Uses Linux's ``renameat2(RENAME_EXCHANGE)``: at every moment each name holds one of the two
+    whole trees. Where that call is missing (other systems, old kernels or file systems that
+    refuse it) it falls back to three renames, and a kill between them can leave ``b``'s old
+    content under a temporary name ``.B.exchange-PID`` beside it (documented in
+    docs/reliability.md).
+    """
+    import ctypes
+    import errno
+
+    a, b = Path(a), Path(b)
+    libc = ctypes.CDLL(None, use_errno=True)
+    renameat2 = getattr(libc, "renameat2", None)
+    if renameat2 is not None:
+        done = renameat2(_AT_FDCWD, os.fsencode(a), _AT_FDCWD, os.fsencode(b), _RENAME_EXCHANGE)
+        if done == 0:
+            return
+        err = ctypes.get_errno()
+        if err not in (errno.ENOSYS, errno.EINVAL, errno.ENOTSUP):
+            raise OSError(err, os.strerror(err), str(b))
+    parked = b.parent / f".{b.name}.exchange-{os.getpid()}"
+    os.rename(b, parked)
+    os.rename(a, b)
+    os.rename(parked, a)
 
 
 def _current_umask() -> int:

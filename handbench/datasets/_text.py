@@ -24,8 +24,10 @@ from pathlib import Path
 
 import numpy as np
 
+from handbench.core.atomic import NotRegularFile, open_regular, read_regular
+from handbench.core.camera import MAX_ABS_COORDINATE
 from handbench.datasets.base import FrameRecord
-from handbench.errors import HandbenchError, InputFormatError
+from handbench.errors import HandbenchError, InputFormatError, quote
 
 ON_ERROR_CHOICES = ("raise", "skip")
 
@@ -138,7 +140,8 @@ def split_name(line: str) -> tuple[str, str]:
 
 def _read_lines(path: Path) -> list[str]:
     try:
-        with open(path, encoding="utf-8", errors="strict", newline=None) as fh:
+        # utf-8-sig: a byte-order mark (Windows editors write one) is not part of the first name.
+        with open(open_regular(path), encoding="utf-8-sig", errors="strict", newline=None) as fh:
             # Universal newlines turn \r\n and \r into \n; split on that only, not as
             # str.splitlines does also on \f, \v, \x1c-\x1e, \x85 and \u2028: line numbers
             # in messages must be the ones an editor shows.
@@ -146,6 +149,8 @@ def _read_lines(path: Path) -> list[str]:
     except UnicodeDecodeError as exc:
         msg = f"not a text file ({exc.reason}); expected one frame per line"
         raise InputFormatError(path, msg) from None
+    except NotRegularFile as exc:
+        raise InputFormatError(path, f"{exc}; expected the text file of annotations") from None
     except OSError as exc:
         raise HandbenchError(f"cannot read {path}: {exc.strerror or exc}") from None
 
@@ -159,9 +164,11 @@ def _parse_numbers(rest: str, num_values: int) -> tuple[np.ndarray | None, str]:
         vals = np.array([float(t) for t in tokens], dtype=np.float64)
     except ValueError:
         bad = next(t for t in tokens if not _is_float(t))
-        return None, f"{bad!r} is not a number"
+        return None, f"{quote(bad)} is not a number"
     if not np.all(np.isfinite(vals)):
         return None, "non-finite value (nan or inf)"
+    if not np.all(np.abs(vals) <= MAX_ABS_COORDINATE):
+        return None, f"a value beyond +-{MAX_ABS_COORDINATE:g} mm: no sensor sees that far"
     return vals, ""
 
 
@@ -274,7 +281,9 @@ def _bulk_numbers(rests: list[str], num_values: int) -> np.ndarray | None:
             values = np.loadtxt(rests, dtype=np.float64, ndmin=2, comments=None)
     except ValueError:
         return None
-    if values.shape != (len(rests), num_values) or not np.all(np.isfinite(values)):
+    if values.shape != (len(rests), num_values) or not np.all(
+        np.abs(values) <= MAX_ABS_COORDINATE  # also NaN and inf: the per-line path names them
+    ):
         return None
     return values
 
@@ -331,15 +340,23 @@ def read_png(
         if img is not None:
             return img
     try:
-        fd = os.open(path, os.O_RDONLY)  # a missing file: our message, not OpenCV's warning
+        fd = open_regular(path)  # a missing file: our message, not OpenCV's warning
         try:
-            signature = os.read(fd, len(PNG_SIGNATURE))
+            head = os.read(fd, len(PNG_SIGNATURE) + 16)  # the signature, then IHDR's size
         finally:
             os.close(fd)
     except OSError as exc:
         raise _read_error(path, exc) from None
-    if signature != PNG_SIGNATURE:  # OpenCV would decode a JPEG or TIFF too
+    if head[: len(PNG_SIGNATURE)] != PNG_SIGNATURE:  # OpenCV would decode a JPEG or TIFF too
         raise InputFormatError(path, NOT_PNG)
+    if head[12:16] == b"IHDR":
+        # The size the header declares, before OpenCV allocates it (a lying header asking
+        # for gigapixels costs gigabytes).
+        found = (int.from_bytes(head[16:20], "big"), int.from_bytes(head[20:24], "big"))
+        if found != (width, height):
+            raise InputFormatError(
+                path, f"expected a {width}x{height} image, found {found[0]}x{found[1]}"
+            )
     # cv2.imread reads and decodes in C, 0.05 ms per 640x480 frame faster than reading the
     # bytes in Python for cv2.imdecode (and the prepare benchmark's floor is cv2.imread). It
     # rejects truncated and corrupt files (libpng's and zlib's checks, up to IEND).
@@ -401,7 +418,7 @@ def decode_top_rows(
 
     path = Path(path)
     try:
-        data = path.read_bytes()
+        data = read_regular(path)
     except OSError as exc:
         raise _read_error(path, exc) from None
     _check_png_chunks(path, data)
@@ -460,6 +477,8 @@ def _check_png_chunks(path: Path, data: bytes) -> None:
 def _read_error(path: Path, exc: OSError) -> InputFormatError:
     if isinstance(exc, FileNotFoundError):
         return InputFormatError(path, "depth image not found")
+    if isinstance(exc, NotRegularFile):
+        return InputFormatError(path, f"{exc}; expected a depth image")
     return InputFormatError(path, f"cannot read depth image: {exc.strerror or exc}")
 
 
@@ -468,7 +487,7 @@ def _decode_bytes(path: Path) -> np.ndarray:
     import cv2
 
     try:
-        data = path.read_bytes()
+        data = read_regular(path)
     except OSError as exc:
         raise _read_error(path, exc) from None
     # A complete PNG ends with the IEND chunk: length 0, "IEND", CRC (12 bytes).

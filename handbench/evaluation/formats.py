@@ -57,10 +57,16 @@ from pathlib import Path
 
 import numpy as np
 
-from handbench.core.atomic import atomic_write_text
-from handbench.core.camera import CAMERAS, native_to_canonical, uvd_to_xyz, xyz_to_uvd
+from handbench.core.atomic import NotRegularFile, atomic_write_text, open_regular, read_regular
+from handbench.core.camera import (
+    CAMERAS,
+    MAX_ABS_COORDINATE,
+    native_to_canonical,
+    uvd_to_xyz,
+    xyz_to_uvd,
+)
 from handbench.core.joints import DATASET_EVAL_LAYOUT, DATASET_LAYOUT, convert_joints, get_layout
-from handbench.errors import HandbenchError, InputFormatError
+from handbench.errors import HandbenchError, InputFormatError, quote
 from handbench.evaluation.metrics import as_str_array
 
 #: Format names accepted by :func:`read_joints` (``auto`` detects one of the others).
@@ -90,6 +96,8 @@ NYU_TEST_FRAMES = 8252
 #: Folder of HANDS2017 test frames; bare ``image_D%08d.png`` names are taken to live there.
 HANDS2017_TEST_DIR = "frame/images"
 
+#: The UTF-8 byte-order mark some editors put at the start of a text file.
+UTF8_BOM = b"\xef\xbb\xbf"
 #: Blocks of about this many bytes are parsed at once (cut at line ends).
 BLOCK_BYTES = 8 << 20
 
@@ -248,7 +256,7 @@ def _parse_block_fast(block: bytes, expect: _Expect, line_no: int, nlines: int):
         return None
     if values.shape[0] != nlines or not expect.accepts(values.shape[1]):
         return None  # blank lines shifted the rows, or a wrong count: find the line slowly
-    if not np.isfinite(values).all():
+    if not (np.abs(values) <= MAX_ABS_COORDINATE).all():  # also NaN and inf
         return None
     return names, values, np.arange(line_no, line_no + nlines, dtype=np.int64)
 
@@ -332,7 +340,15 @@ def _to_float(token: str, k: int, path, line: int, frame: str | None) -> float:
     if not np.isfinite(value):
         raise InputFormatError(
             path,
-            f"value {k} is {token!r}; NaN and infinite values are not allowed",
+            f"value {k} is {quote(token)}; NaN and infinite values are not allowed",
+            line=line,
+            frame=frame,
+        )
+    if abs(value) > MAX_ABS_COORDINATE:
+        raise InputFormatError(
+            path,
+            f"value {k} is {quote(token)}, beyond +-{MAX_ABS_COORDINATE:g} (mm or pixels): no "
+            "sensor sees that far; check the file's units",
             line=line,
             frame=frame,
         )
@@ -371,16 +387,20 @@ class JointsFile:
 
 
 def read_bytes(path) -> bytes:
-    """The bytes of ``path``, or a one-line error when it is missing, a folder or empty."""
+    """The bytes of ``path``, or a one-line error when it is missing, a folder, not a regular
+    file (a FIFO would block) or empty. A UTF-8 byte-order mark at the start is dropped."""
     path = Path(path)
     if not path.exists():
         raise InputFormatError(path, "no such file")
     if path.is_dir():
         raise InputFormatError(path, "is a folder, expected a file")
     try:
-        data = path.read_bytes()
+        data = read_regular(path)
+    except NotRegularFile as exc:
+        raise InputFormatError(path, f"{exc}; expected a file") from None
     except OSError as exc:
         raise InputFormatError(path, f"cannot be read: {exc.strerror or exc}") from None
+    data = data.removeprefix(UTF8_BOM)  # Windows editors write one; it is not the first name
     if not data or data.isspace():
         raise InputFormatError(path, "is empty; expected one line per frame")
     return data
@@ -523,7 +543,8 @@ def _read_handbench(path, data: bytes, dataset) -> JointsFile:
         first_line=first_line,
     )
     joints = _frames(table, path).reshape(len(table.values), layout.num_joints, 3)
-    return JointsFile(str(path), "handbench", joints, id_array(table.names), table.lines, meta)
+    ids = id_array(normalize_frame_ids(table.names))  # backslashes: as in HANDS2017 files
+    return JointsFile(str(path), "handbench", joints, ids, table.lines, meta)
 
 
 def read_header(path, data: bytes | None = None) -> dict:
@@ -583,7 +604,34 @@ def _parse_header(path, data: bytes) -> tuple[dict, int, int]:
     return meta, end, 2
 
 
+def _npy_declared_bytes(data: bytes) -> tuple[int, int] | None:
+    """(bytes the header of a .npy file declares for its array, bytes the file holds after the
+    header), or None when the header cannot be read (np.load then says why)."""
+    fh = io.BytesIO(data)
+    fmt = np.lib.format
+    try:
+        version = fmt.read_magic(fh)
+        read = fmt.read_array_header_1_0 if version == (1, 0) else fmt.read_array_header_2_0
+        shape, _, dtype = read(fh)
+    except Exception:  # np.load reports a damaged header (or a version 3) itself
+        return None
+    if dtype.hasobject:  # a pickle, whose size the header does not give: np.load refuses it
+        return None
+    count = 1
+    for dim in shape:
+        count *= int(dim)
+    return count * dtype.itemsize, len(data) - fh.tell()
+
+
 def _read_npy(path, data: bytes, allowed_joints) -> JointsFile:
+    declared = _npy_declared_bytes(data)
+    if declared is not None and declared[0] != declared[1]:
+        # np.load would allocate what the header says before finding the data short.
+        raise InputFormatError(
+            path,
+            f"the .npy header declares {declared[0]} bytes of data but the file holds "
+            f"{declared[1]}; the file is damaged: write it again",
+        )
     try:
         array = np.load(io.BytesIO(data), allow_pickle=False)
     except Exception as exc:  # numpy raises ValueError, EOFError, OSError ... on bad files
@@ -602,34 +650,53 @@ def _read_npy(path, data: bytes, allowed_joints) -> JointsFile:
         counts = " or ".join(str(j) for j in allowed_joints)
         raise InputFormatError(path, f"has {array.shape[1]} joints, expected {counts}")
     array = array.astype(np.float64)
-    bad = np.flatnonzero(~np.isfinite(array).all(axis=(1, 2)))
+    bad = unusable_frames(array)
     if bad.size:
         raise InputFormatError(
-            path, f"holds NaN or infinite values in {bad.size} frames", frame=f"#{bad[0]} (0-based)"
+            path,
+            f"holds NaN, infinite or absurd values (beyond +-{MAX_ABS_COORDINATE:g} mm) in "
+            f"{bad.size} frames",
+            frame=f"#{bad[0]} (0-based)",
         )
     return JointsFile(str(path), "npy", array)
 
 
-def read_zip_member(path, name: str, *, max_bytes: int = 4 << 30) -> bytes:
+#: Most bytes :func:`read_zip_member` unpacks by default: the official HANDS2017 test set
+#: (295,510 frames) at 2048 bytes per line, more than any writer's precision needs.
+MAX_MEMBER_BYTES = 2048 * 295_510
+
+
+def read_zip_member(path, name: str, *, max_bytes: int = MAX_MEMBER_BYTES) -> bytes:
     """The bytes of ``name`` at the root of zip ``path``, with one-line errors.
 
+    ``max_bytes`` bounds what is unpacked by the size the member declares, before reading it
+    (zipfile then refuses data beyond the declared size).
+
     Raises:
-        InputFormatError: not a zip, ``name`` missing, or found only inside a folder (it must be
-            at the zip's root).
+        InputFormatError: not a zip, ``name`` missing, found only inside a folder (it must be
+            at the zip's root), held twice (unzip and servers read the last one), or declaring
+            more than ``max_bytes``.
     """
     try:
-        with zipfile.ZipFile(path) as zf:
+        with open(open_regular(path), "rb") as fh, zipfile.ZipFile(fh) as zf:
             infos = [i for i in zf.infolist() if not i.is_dir()]
-            member = next((i for i in infos if i.filename == name), None)
+            same = [i for i in infos if i.filename == name]
+            if len(same) > 1:
+                raise InputFormatError(
+                    path,
+                    f"holds {len(same)} members named {name} (unzip and the server read the last "
+                    "one); write the zip again with one",
+                )
+            member = same[0] if same else None
             if member is None:
                 nested = [i.filename for i in infos if i.filename.rsplit("/", 1)[-1] == name]
                 if nested:
                     raise InputFormatError(
                         path,
-                        f"{name} must be at the zip's root, found {nested[0]!r}; "
+                        f"{name} must be at the zip's root, found {quote(nested[0])}; "
                         f"zip the file itself (cd into the folder, then zip x.zip {name})",
                     )
-                found = ", ".join(repr(i.filename) for i in infos[:5]) or "nothing"
+                found = ", ".join(quote(i.filename) for i in infos[:5]) or "nothing"
                 raise InputFormatError(path, f"holds no {name} at its root (found {found})")
             if member.file_size > max_bytes:
                 raise InputFormatError(
@@ -642,6 +709,8 @@ def read_zip_member(path, name: str, *, max_bytes: int = 4 << 30) -> bytes:
         raise
     except FileNotFoundError:
         raise InputFormatError(path, "no such file") from None
+    except NotRegularFile as exc:
+        raise InputFormatError(path, f"{exc}; expected a zip file") from None
     except Exception as exc:  # BadZipFile, zlib.error, EOFError, NotImplementedError, ...
         raise InputFormatError(path, f"is not a readable zip file ({exc})") from None
 
@@ -684,7 +753,7 @@ def read_frame_list(path, dataset: str | None = None) -> np.ndarray:
         if frame_id in seen:
             raise InputFormatError(
                 path,
-                f"frame {frame_id} is listed again (first at line {seen[frame_id]})",
+                f"frame {quote(frame_id)} is listed again (first at line {seen[frame_id]})",
                 line=number,
             )
         seen[frame_id] = number
@@ -718,7 +787,7 @@ def read_subjects(path, dataset: str | None = None) -> dict[str, tuple[str, bool
             raise InputFormatError(path, "expected FRAME_ID SUBJECT [seen|unseen]", line=number)
         frame_id = normalize_frame_id(parts[0], dataset)
         if frame_id in out:
-            raise InputFormatError(path, f"frame {frame_id} is listed twice", line=number)
+            raise InputFormatError(path, f"frame {quote(frame_id)} is listed twice", line=number)
         out[frame_id] = (parts[1], seen)
     if not out:
         raise InputFormatError(path, "lists no frames; expected FRAME_ID SUBJECT [seen|unseen]")
@@ -841,12 +910,12 @@ def write_predictions(path, frame_ids, joints_mm, *, dataset: str, layout: str, 
             or not frame_id.isprintable()  # TAB, newlines, NUL, Unicode separators
         ):
             raise HandbenchError(
-                f"frame id {frame_id!r} cannot be written: ids must be non-empty and printable "
-                "(no TAB, newline or control characters), without surrounding spaces or a "
-                "leading '#'"
+                f"frame id {quote(frame_id)} cannot be written: ids must be non-empty and "
+                "printable (no TAB, newline or control characters), without surrounding spaces "
+                "or a leading '#'"
             )
         if frame_id in seen:
-            raise HandbenchError(f"frame id {frame_id!r} appears twice")
+            raise HandbenchError(f"frame id {quote(frame_id)} appears twice")
         seen.add(frame_id)
     _check_finite(joints_mm, frame_ids)
     header = (
@@ -928,12 +997,20 @@ def format_rows(
     return "".join(parts)
 
 
+def unusable_frames(joints_mm: np.ndarray) -> np.ndarray:
+    """Indices of the frames of ``joints_mm`` (F, ...) holding NaN, inf or a value beyond
+    :data:`MAX_ABS_COORDINATE`."""
+    ok = np.abs(joints_mm) <= MAX_ABS_COORDINATE  # False for NaN too
+    return np.flatnonzero(~ok.reshape(len(joints_mm), -1).all(axis=1))
+
+
 def _check_finite(joints_mm: np.ndarray, frame_ids) -> None:
-    bad = np.flatnonzero(~np.isfinite(joints_mm).all(axis=tuple(range(1, joints_mm.ndim))))
+    bad = unusable_frames(joints_mm)
     if bad.size:
         frame = frame_ids[bad[0]] if frame_ids is not None else f"#{bad[0]} (0-based)"
         raise HandbenchError(
-            f"joints_mm holds NaN or infinite values in {bad.size} frames (first: {frame})"
+            f"joints_mm holds NaN, infinite or absurd values (beyond +-{MAX_ABS_COORDINATE:g} "
+            f"mm) in {bad.size} frames (first: {frame})"
         )
 
 
@@ -993,8 +1070,12 @@ class GroundTruth:
         joints_mm: (F, J, 3) float64 camera mm.
         frame_ids: (F,) str frame ids, or None (a community file without a test list).
         subjects: (F,) str subject per frame, or None when unknown.
-        skipped: frame ids the store skipped when it was prepared.
+        skipped: frame ids the store skipped when it was prepared and that are not scored:
+            predictions for them are ignored.
         kind: ``"store"`` or the file format.
+        excluded: frames of the store left out of the scores: skipped by ``handbench prepare``
+            and without ground truth or reference centre (so without a prediction from
+            ``handbench predict``).
     """
 
     source: str
@@ -1005,6 +1086,7 @@ class GroundTruth:
     subjects: np.ndarray | None = None
     skipped: frozenset = frozenset()
     kind: str = "store"
+    excluded: int = 0
 
 
 def load_ground_truth(
@@ -1058,6 +1140,13 @@ def load_ground_truth(
             f"{truth.source}: {bad.size} of {len(truth.joints_mm)} frames have no ground-truth "
             f"joints (first: {first}); is this split annotated?"
         )
+    bad = unusable_frames(truth.joints_mm)
+    if bad.size:
+        first = truth.frame_ids[bad[0]] if truth.frame_ids is not None else f"#{bad[0]}"
+        raise HandbenchError(
+            f"{truth.source}: {bad.size} frames have ground-truth joints beyond "
+            f"+-{MAX_ABS_COORDINATE:g} mm (first: {first}); check the annotations"
+        )
     return truth
 
 
@@ -1093,11 +1182,37 @@ def _from_store(store, source: str, dataset: str | None) -> GroundTruth:
         raise HandbenchError(
             f"{source}: joints_mm {joints.shape} do not match {len(frame_ids)} frame ids"
         )
+    # A frame prepare skipped keeps its row; without ground truth it cannot be scored, and
+    # without a reference centre handbench predict writes no joints for it: both are left out
+    # of the scores (counted), the same for every method. A skipped frame with both is scored
+    # with its prediction (handbench predict puts it at the reference centre).
+    valid = getattr(store, "valid", None)
+    ref = getattr(store, "ref_center_mm", None)
+    excluded = np.zeros(len(joints), dtype=bool)
+    if valid is not None:
+        excluded = ~np.asarray(valid, dtype=bool) & ~np.isfinite(joints).all(axis=(1, 2))
+        if ref is not None:
+            excluded |= ~np.asarray(valid, dtype=bool) & ~np.isfinite(np.asarray(ref)).all(axis=1)
+    if excluded.any():
+        keep = ~excluded
+        skipped = skipped | frozenset(frame_ids[excluded].tolist())
+        joints, frame_ids = joints[keep], frame_ids[keep]
+        subjects = subjects[keep] if subjects is not None else None
     if len(joints) == 0:
         raise HandbenchError(f"{source}: the store holds no frames")
     layout = str(store.layout)
     get_layout(layout)
-    return GroundTruth(source, store_dataset, layout, joints, frame_ids, subjects, skipped, "store")
+    return GroundTruth(
+        source,
+        store_dataset,
+        layout,
+        joints,
+        frame_ids,
+        subjects,
+        skipped,
+        "store",
+        int(excluded.sum()),
+    )
 
 
 def _from_file(path: Path, dataset: str | None, fmt: str, test_list) -> GroundTruth:
@@ -1157,7 +1272,7 @@ def _check_unique(got: JointsFile) -> dict[str, int]:
         seen_at = f"line {first['line']}" if "line" in first else f"row {index[frame_id]}"
         raise InputFormatError(
             got.path,
-            f"frame {frame_id} appears again (first at {seen_at}); "
+            f"frame {quote(frame_id)} appears again (first at {seen_at}); "
             f"{repeats} repeated frames in all",
             **got.where(row),
         )
@@ -1227,7 +1342,7 @@ def align_to_ground_truth(gt: GroundTruth, pred: JointsFile, *, test_list=None):
         unexplained = [f for f in extra if f not in gt.skipped]
         if unexplained:
             first = ", ".join(
-                f"{f} (line {pred.lines[index[f]]})" if pred.lines is not None else f
+                f"{quote(f)} (line {pred.lines[index[f]]})" if pred.lines is not None else quote(f)
                 for f in unexplained[:3]
             )
             raise HandbenchError(

@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from handbench.core.joints import DATASET_EVAL_LAYOUT, convert_joints, get_layout
-from handbench.errors import HandbenchError
+from handbench.errors import HandbenchError, quote
 from handbench.evaluation import metrics
 from handbench.evaluation.formats import (
     NYU_TEST_FRAMES,
@@ -134,8 +134,9 @@ def evaluate_files(
 
     Returns:
         One :func:`evaluate_arrays` dict per prediction, plus ``"label"``, ``"pred"``,
-        ``"gt"``, ``"dataset"``, ``"layout"``, ``"format"``, ``"matched_by"`` and
-        ``"ignored_frames"``.
+        ``"gt"``, ``"dataset"``, ``"layout"``, ``"format"``, ``"matched_by"``,
+        ``"ignored_frames"`` and ``"excluded_frames"`` (frames of the store that are not
+        scored: see :class:`~handbench.evaluation.formats.GroundTruth`).
     """
     preds = [str(p) for p in preds]
     if not preds:
@@ -222,6 +223,7 @@ class _Scorer:
             "layout": self.eval_layout.name,
             "format": pred.fmt,
             **info,
+            "excluded_frames": truth.excluded,
         }
         result.update(
             evaluate_arrays(
@@ -306,14 +308,20 @@ def _joint_subset(layout, joints) -> list[int] | None:
     subset = []
     for name in joints:
         if name in layout.joints:
-            subset.append(layout.index(name))
+            index = layout.index(name)
         elif name.isdigit() and int(name) < layout.num_joints:
-            subset.append(int(name))
+            index = int(name)
         else:
             raise HandbenchError(
-                f"--joints: {name!r} is not a joint of {layout.name} "
+                f"--joints: {quote(name)} is not a joint of {layout.name} "
                 f"(joints: {', '.join(layout.joints)}; or 0-based indices)"
             )
+        if index in subset:  # it would weigh twice in every mean
+            raise HandbenchError(
+                f"--joints: {quote(name)} names joint {index} ({layout.joints[index]}) again; "
+                "give each joint once"
+            )
+        subset.append(index)
     return subset
 
 

@@ -13,13 +13,13 @@ downstream joins centres by frame id.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
 
-from handbench.core.camera import Intrinsics, native_to_canonical
+from handbench.core.atomic import read_regular
+from handbench.core.camera import MAX_ABS_COORDINATE, Intrinsics, native_to_canonical
 from handbench.errors import HandbenchError, InputFormatError
 
 #: The word a centre file uses for a frame without a centre.
@@ -49,8 +49,9 @@ def read_centers(
     if len(set(frame_ids)) != len(frame_ids):
         raise HandbenchError(f"read_centers({path}): the frame ids given are not unique")
     try:
-        text = path.read_text(encoding="utf-8", errors="replace")
-    except OSError as exc:
+        # utf-8-sig: a byte-order mark is not part of the first line's number.
+        text = read_regular(path).decode("utf-8-sig", errors="replace")
+    except OSError as exc:  # also a FIFO or device (NotRegularFile), which would block
         raise HandbenchError(f"cannot read centre file {path}: {exc.strerror or exc}") from None
     # Lines end at \n, \r\n or \r only (str.splitlines also splits at \f, \v, \x1c ...,
     # which would miscount the lines an editor shows).
@@ -82,10 +83,11 @@ def read_centers(
             raise InputFormatError(
                 path, f"not numbers: {line.strip()[:60]!r}", line=number, frame=frame_id
             ) from None
-        if not all(math.isfinite(v) for v in xyz) or xyz[2] <= 0:
+        if not all(abs(v) <= MAX_ABS_COORDINATE for v in xyz) or xyz[2] <= 0:  # NaN too
             raise InputFormatError(
                 path,
-                f"centre {line.strip()[:60]!r} is not finite or has z <= 0 (z is the depth in mm)",
+                f"centre {line.strip()[:60]!r} is not finite, beyond +-{MAX_ABS_COORDINATE:g} mm "
+                "or has z <= 0 (z is the depth in mm)",
                 line=number,
                 frame=frame_id,
             )

@@ -11,7 +11,8 @@ order (Wrist, TMCP, IMCP, MMCP, RMCP, PMCP, TPIP, TDIP, TTIP, IPIP, ...). The de
 writers do not agree on are the named constants below; docs/hands2017.md lists them.
 
 :func:`check_submission` validates any submission: definite errors (no ``result.txt`` at the
-root, missing / repeated / extra / out-of-order frames, a wrong count of numbers, non-numbers,
+root, two of them or any other member, more bytes than the test set can need, missing /
+repeated / extra / out-of-order frames, a wrong count of numbers, non-numbers,
 NaN or inf) raise :class:`~handbench.errors.InputFormatError`; departures from our UNCONFIRMED
 conventions that other writers use (forward slashes, bare ``image_D...png`` names, a trailing
 TAB, spaces between fields, CRLF line ends) are reported as warnings (errors with ``strict``).
@@ -27,14 +28,16 @@ from pathlib import Path
 import numpy as np
 
 from handbench.core.atomic import atomic_path
-from handbench.errors import HandbenchError, InputFormatError
+from handbench.errors import HandbenchError, InputFormatError, quote
 from handbench.evaluation.formats import (
     FORMATS,
+    MAX_ABS_COORDINATE,
     format_rows,
     parse_table,
     read_bytes,
     read_joints,
     read_zip_member,
+    unusable_frames,
 )
 
 #: Frames of the official test set (``frame/images/image_D00000001.png`` ... 295510).
@@ -43,6 +46,9 @@ TEST_FRAMES = 295_510
 NUM_JOINTS = 21
 #: The member of the zip the server reads; it must be at the zip's root.
 RESULT_NAME = "result.txt"
+#: Bytes of result.txt allowed per expected frame: a line of 63 numbers in Python's repr
+#: (about 1.7 kB) fits; a member declaring more is refused before it is unpacked.
+MAX_BYTES_PER_FRAME = 2048
 
 # --- UNCONFIRMED conventions (docs/hands2017.md) ---------------------------------------------
 #: Frame name of test frame i: Windows separators, as GraphLSTM's and PixelwiseRegression's
@@ -137,12 +143,14 @@ def _indices(names, lines, path) -> np.ndarray:
         index = frame_index(name)
         if index is None:
             raise InputFormatError(
-                path, f"{name!r} is not a test frame name (image_D%08d.png)", line=int(lines[k])
+                path,
+                f"{quote(name)} is not a test frame name (image_D%08d.png)",
+                line=int(lines[k]),
             )
         if index in first_at:
             raise InputFormatError(
                 path,
-                f"frame {name} is listed again (first at line {first_at[index]})",
+                f"frame {quote(name)} is listed again (first at line {first_at[index]})",
                 line=int(lines[k]),
             )
         first_at[index] = int(lines[k])
@@ -162,6 +170,8 @@ class Written:
     path: Path
     frames: int
     result_bytes: int
+    #: Test frames that had no prediction and were written as the mean pose (``fill_missing``).
+    filled: int = 0
 
 
 def write_submission(
@@ -174,6 +184,7 @@ def write_submission(
     bbox_file=None,
     store=None,
     source="predictions",
+    fill_missing: bool = False,
 ) -> Written:
     """Write the Codalab zip (atomically) from predictions.
 
@@ -185,6 +196,9 @@ def write_submission(
         joints_mm: (F, 21, 3) camera mm (y down), BigHand joint order.
         frames, test_list, bbox_file, store: the expected frame set (:func:`expected_frames`).
         source: what the predictions are, for messages (the file they came from).
+        fill_missing: write test frames without a prediction (``handbench predict`` leaves out
+            frames that prepare skipped without a reference centre) as the mean of the
+            predicted poses, instead of refusing; the server needs every frame.
 
     Raises:
         HandbenchError: predictions that miss, repeat or add frames, hold non-finite values or
@@ -204,14 +218,14 @@ def write_submission(
                 f"{source}: has {len(joints_mm)} frames without ids, the test set "
                 f"has {len(expected)}; they are taken in index order"
             )
-        ordered = joints_mm
+        ordered, filled = joints_mm, 0
     else:
-        ordered = _order_by_index(frame_ids, joints_mm, expected, source)
-    bad = np.flatnonzero(~np.isfinite(ordered).all(axis=(1, 2)))
+        ordered, filled = _order_by_index(frame_ids, joints_mm, expected, source, fill_missing)
+    bad = unusable_frames(ordered)
     if bad.size:
         raise HandbenchError(
-            f"{source}: {bad.size} frames hold NaN or infinite values (first: "
-            f"{frame_name(int(expected[bad[0]]))})"
+            f"{source}: {bad.size} frames hold NaN, infinite or absurd values (beyond "
+            f"+-{MAX_ABS_COORDINATE:g} mm; first: {frame_name(int(expected[bad[0]]))})"
         )
     names = [frame_name(int(i)) for i in expected]
     trailing = FIELD_SEPARATOR if TRAILING_SEPARATOR else ""
@@ -234,10 +248,11 @@ def write_submission(
         info.compress_type = zipfile.ZIP_DEFLATED
         info.external_attr = 0o644 << 16
         zf.writestr(info, data, compresslevel=ZIP_COMPRESSLEVEL)
-    return Written(out, len(ordered), len(data))
+    return Written(out, len(ordered), len(data), filled)
 
 
-def _order_by_index(frame_ids, joints_mm, expected, source) -> np.ndarray:
+def _order_by_index(frame_ids, joints_mm, expected, source, fill_missing):
+    """``joints_mm`` in the order of ``expected`` and the number of frames filled in."""
     frame_ids = [str(f) for f in np.asarray(frame_ids, dtype=object).reshape(-1)]
     if len(frame_ids) != len(joints_mm):
         raise HandbenchError(f"{source}: {len(frame_ids)} frame ids for {len(joints_mm)} frames")
@@ -247,7 +262,7 @@ def _order_by_index(frame_ids, joints_mm, expected, source) -> np.ndarray:
         index = frame_index(frame_id)
         if index is None:
             raise HandbenchError(
-                f"{source}: frame {frame_id!r} is not a HANDS2017 test frame "
+                f"{source}: frame {quote(frame_id)} is not a HANDS2017 test frame "
                 "(frame/images/image_D%08d.png)"
             )
         if index in row_of:
@@ -261,11 +276,12 @@ def _order_by_index(frame_ids, joints_mm, expected, source) -> np.ndarray:
         )
     rows = np.array([row_of.get(int(i), -1) for i in expected], dtype=np.int64)
     missing = expected[rows < 0]
-    if missing.size:
+    if missing.size and not fill_missing:
         first = ", ".join(frame_name(int(i)) for i in missing[:3])
         raise HandbenchError(
             f"{source}: {missing.size} of the {len(expected)} test frames have "
-            f"no prediction (first: {first})"
+            f"no prediction (first: {first}); predict them, or pass --fill-missing to write "
+            "them as the mean predicted pose"
         )
     if len(row_of) > len(expected):
         wanted = set(expected.tolist())
@@ -275,11 +291,22 @@ def _order_by_index(frame_ids, joints_mm, expected, source) -> np.ndarray:
             f"{source}: {len(extra)} predicted frames are not in the test set "
             f"(first: {first}); pass --bbox-file for a smaller test set"
         )
-    return joints_mm[rows]
+    ordered = joints_mm[np.maximum(rows, 0)]
+    if missing.size:
+        ordered[rows < 0] = joints_mm[list(row_of.values())].mean(axis=0)
+    return ordered, int(missing.size)
 
 
 def write_submission_from_file(
-    pred, out, *, fmt: str = "auto", frames=None, test_list=None, bbox_file=None, store=None
+    pred,
+    out,
+    *,
+    fmt: str = "auto",
+    frames=None,
+    test_list=None,
+    bbox_file=None,
+    store=None,
+    fill_missing: bool = False,
 ) -> Written:
     """Read predictions (handbench file, result.txt lines, ``.npy`` in index order, a zip)
     and write the submission; see :func:`write_submission`."""
@@ -298,6 +325,7 @@ def write_submission_from_file(
         bbox_file=bbox_file,
         store=store,
         source=str(pred),
+        fill_missing=fill_missing,
     )
 
 
@@ -382,7 +410,7 @@ def check_submission(
             expected.
     """
     expected = expected_frames(frames=frames, test_list=test_list, bbox_file=bbox_file, store=store)
-    data = read_zip_member(path, RESULT_NAME)
+    data = read_zip_member(path, RESULT_NAME, max_bytes=MAX_BYTES_PER_FRAME * len(expected))
     where = f"{path}/{RESULT_NAME}"
     report = CheckReport(str(path), 0)
 
@@ -391,10 +419,14 @@ def check_submission(
             raise InputFormatError(where, message + " (--strict)", line=line)
         report.warnings.append(str(InputFormatError(where, message, line=line)))
 
-    others = [n for n in _zip_names(path) if n != RESULT_NAME and not n.endswith("/")]
+    others = [n for n in _zip_names(path) if n != RESULT_NAME]
     if others:
-        shown = ", ".join(repr(n) for n in others[:3])
-        warn(f"the zip holds other files besides {RESULT_NAME} ({shown})")
+        # The server's reading of other members is unknown: only result.txt is certain.
+        shown = ", ".join(quote(n) for n in others[:3])
+        raise InputFormatError(
+            path,
+            f"holds {len(others)} members besides {RESULT_NAME} ({shown}); zip {RESULT_NAME} alone",
+        )
     if not data.strip():
         raise InputFormatError(where, "is empty; expected one line per test frame")
     if b"#" in data:  # '#' appears nowhere in a valid file: look for a comment line only then
@@ -471,7 +503,7 @@ def _check_frames(table, expected: np.ndarray, where: str) -> None:
         if match is None:
             raise InputFormatError(
                 where,
-                rf"frame name {name!r} is not of the form frame\images\image_D%08d.png",
+                f"frame name {quote(name)} is not of the form " r"frame\images\image_D%08d.png",
                 line=line,
             )
         index = int(match.group("index"))
