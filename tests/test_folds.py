@@ -25,7 +25,7 @@ def home(tmp_path_factory):
     home = tmp_path_factory.mktemp("home")
     env = {"HANDBENCH_HOME": str(home)}
     write_raw("msra", home / "data/msra", frames=40, gestures=1)  # 4-5 frames per subject
-    result = CliRunner().invoke(cli, ["prepare", "msra", "--points", "128", "-q"], env=env)
+    result = CliRunner().invoke(cli, ["prepare", "msra", "--points", "512", "-q"], env=env)
     assert result.exit_code == 0, result.output
     return home, env
 
@@ -71,3 +71,30 @@ def test_one_fold_and_the_errors(home):
     both = runner.invoke(cli, ["benchmark", "--estimator", "mean-pose", "--folds", "all",
                                "--train", "x.zarr"], env=env)  # fmt: skip
     assert "--folds picks the stores of each fold" in str(both.exception or both.output)
+
+
+def test_train_a_fold_then_predict_and_evaluate_its_subject(home):
+    root, env = home
+    runner = CliRunner()
+    model = root / "models/msra-P3"
+    result = runner.invoke(cli, ["train", "--fold", "P3", "--estimator", "pointnet", "--preset",
+                                 "tiny", "--epochs", "1", "--out", str(model), "-q"], env=env,
+                           catch_exceptions=False)  # fmt: skip
+    assert result.exit_code == 0, result.output
+    info = json.loads((model / "estimator.json").read_text())
+    stores = info["extra"]["train_store"].split(" + ")
+    assert [s.rsplit("/", 1)[1] for s in stores] == [
+        f"msra-{s}.zarr" for s in msra.SUBJECTS if s != "P3"
+    ]
+    test = root / "prepared/msra-P3.zarr"
+    pred = root / "p3.txt"
+    result = runner.invoke(cli, ["predict", "--model", str(model), "--data", str(test), "--out",
+                                 str(pred), "-q"], env=env, catch_exceptions=False)  # fmt: skip
+    assert result.exit_code == 0, result.output
+    result = runner.invoke(cli, ["evaluate", "--pred", str(pred), "--gt", str(test), "--json"],
+                           env=env, catch_exceptions=False)  # fmt: skip
+    assert result.exit_code == 0, result.output
+    assert json.loads(result.output)["frames"] == len(open_prepared(test))
+    both = runner.invoke(cli, ["train", "--fold", "P3", "--data", str(test), "--estimator",
+                               "mean-pose", "--out", str(root / "m2")], env=env)  # fmt: skip
+    assert "--fold picks the training stores: drop --data" in str(both.exception or both.output)

@@ -122,9 +122,26 @@ def store_path(name) -> Path:
 
 
 def _open_store(path):
+    """A prepared store; several paths (a tuple): their stores seen as one."""
     from handbench.storage import open_prepared
 
+    if isinstance(path, tuple):
+        from handbench.estimators.data import ConcatPointSet
+
+        return ConcatPointSet([open_prepared(p) for p in path])
     return open_prepared(path)
+
+
+def _fold_corpus(dataset: str | None) -> str:
+    """The corpus whose folds ``--fold`` names: ``dataset``, or the one corpus with folds."""
+    from handbench.datasets import corpora
+
+    if dataset is not None:
+        return dataset
+    with_folds = [n for n, spec in corpora().items() if spec.folds]
+    if len(with_folds) != 1:
+        raise HandbenchError(f"name the corpus: --dataset {'|'.join(with_folds)}")
+    return with_folds[0]
 
 
 def _check_model_dir(out: Path, *, resume: bool, overwrite: bool) -> None:
@@ -172,10 +189,18 @@ def _replace_model(staging: Path, out: Path) -> None:
 @click.command("train")
 @click.option(
     "--data",
-    "data_path",
+    "data_paths",
     type=click.Path(path_type=Path),
-    help="Prepared training store [default: the recipe's].",
+    multiple=True,
+    help="Prepared training store (repeatable: several stores train as one) [default: the "
+    "recipe's].",
 )
+@click.option(
+    "--fold",
+    help="Train one fold of a leave-one-out corpus (MSRA: P0 ... P8) on the other folds' "
+    "stores, $HANDBENCH_HOME/prepared/<dataset>-<fold>.zarr.",
+)
+@click.option("--dataset", help="With --fold: the corpus [default: the one corpus with folds].")
 @click.option("--estimator", "name", help="Registered estimator (see `handbench estimators`).")
 @click.option("--preset", help="Named parameter set of the estimator (e.g. paper, 512, tiny).")
 @click.option("--epochs", type=click.IntRange(min=1), help="Epochs [default: the preset's].")
@@ -219,7 +244,9 @@ def _replace_model(staging: Path, out: Path) -> None:
 @threads_option
 @click.option("-q", "--quiet", is_flag=True, help="No progress bar.")
 def train(
-    data_path,
+    data_paths,
+    fold,
+    dataset,
     name,
     preset,
     epochs,
@@ -248,7 +275,9 @@ def train(
       handbench train --data ~/handbench/prepared/nyu-train.zarr --estimator respel \\
           --preset paper --out models/nyu-respel
       handbench train --recipe recipes/nyu_regression.toml --out models/nyu-reg
+      handbench train --fold P3 --estimator respel --preset tiny --out models/msra-P3
     """
+    from handbench.datasets import fold_stores
     from handbench.estimators import make_estimator
     from handbench.estimators.base import set_torch_threads
 
@@ -264,14 +293,19 @@ def train(
         for key in ("epochs", "batch_size", "seed"):
             if key in rt:
                 params[key] = rt[key]
-        if data_path is None and recipe_doc.get("data", {}).get("train"):
-            data_path = store_path(recipe_doc["data"]["train"])
+        if not data_paths and recipe_doc.get("data", {}).get("train"):
+            data_paths = (store_path(recipe_doc["data"]["train"]),)
         if val_path is None and rt.get("val"):
             val_path = store_path(rt["val"])
     if name is None:
         raise HandbenchError("name the estimator with --estimator NAME (or give --recipe)")
-    if data_path is None:
+    if fold is not None:
+        if data_paths:
+            raise HandbenchError("--fold picks the training stores: drop --data")
+        data_paths = tuple(fold_stores(_fold_corpus(dataset), fold)[0])
+    if not data_paths:
         raise HandbenchError("name the training store with --data STORE (or give --recipe)")
+    data_path = data_paths[0] if len(data_paths) == 1 else data_paths
     params.update(parse_sets(sets))
     for key, value in (
         ("epochs", epochs),
@@ -322,7 +356,7 @@ def _train(est, name, preset, joints, data_path, val_path, recipe, out, resume, 
     if is_main:
         click.echo(
             f"training {name}{f' ({preset})' if preset else ''} on {len(train_set)} frames of "
-            f"{data_path} ({getattr(train_set, 'layout', '?')} joints) -> {out}",
+            f"{_shown(data_path)} ({getattr(train_set, 'layout', '?')} joints) -> {out}",
             err=True,
         )
     try:
@@ -339,7 +373,7 @@ def _train(est, name, preset, joints, data_path, val_path, recipe, out, resume, 
 
     extra = {
         "handbench_version": __version__,
-        "train_store": str(data_path),
+        "train_store": _shown(data_path),
         "dataset": getattr(store, "dataset", None),
         "split": getattr(store, "split", None),
         "store_config_hash": getattr(store, "attrs", {}).get("config_hash"),
@@ -353,6 +387,11 @@ def _train(est, name, preset, joints, data_path, val_path, recipe, out, resume, 
     if work != out:
         _replace_model(work, out)
     click.echo(_train_summary(est, out))
+
+
+def _shown(data_path) -> str:
+    """A training store's path, or several joined by `` + ``."""
+    return " + ".join(map(str, data_path)) if isinstance(data_path, tuple) else str(data_path)
 
 
 def _train_summary(est, out: Path) -> str:
