@@ -91,10 +91,13 @@ def test_train_a_fold_then_predict_and_evaluate_its_subject(home):
     result = runner.invoke(cli, ["predict", "--model", str(model), "--data", str(test), "--out",
                                  str(pred), "-q"], env=env, catch_exceptions=False)  # fmt: skip
     assert result.exit_code == 0, result.output
-    result = runner.invoke(cli, ["evaluate", "--pred", str(pred), "--gt", str(test), "--json"],
-                           env=env, catch_exceptions=False)  # fmt: skip
+    # Bare: the ground truth is the store the file records it was predicted for (MSRA has no
+    # msra-test store to fall back on).
+    result = runner.invoke(cli, ["evaluate", "--pred", str(pred), "--json"], env=env,
+                           catch_exceptions=False)  # fmt: skip
     assert result.exit_code == 0, result.output
-    assert json.loads(result.output)["frames"] == len(open_prepared(test))
+    doc = json.loads(result.output)
+    assert doc["frames"] == len(open_prepared(test)) and doc["gt"] == str(test)
     both = runner.invoke(cli, ["train", "--fold", "P3", "--data", str(test), "--estimator",
                                "mean-pose", "--out", str(root / "m2")], env=env)  # fmt: skip
     assert "--fold picks the training stores: drop --data" in str(both.exception or both.output)

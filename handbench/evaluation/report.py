@@ -23,6 +23,7 @@ from handbench.evaluation.formats import (
     align_to_ground_truth,
     dataset_joint_counts,
     detect_format,
+    header_store,
     infer_layout,
     load_ground_truth,
     read_bytes,
@@ -120,8 +121,10 @@ def evaluate_files(
 
     Args:
         preds: prediction files (any format of :mod:`handbench.evaluation.formats`).
-        gt: a prepared store / ground-truth file / store-like object, or None for the prepared
-            test store of ``dataset`` under $HANDBENCH_HOME.
+        gt: a prepared store / ground-truth file / store-like object, or None: the store that
+            the first prediction file records it was made for (``handbench predict`` writes
+            ``store=``) when it exists, else the prepared test store of ``dataset`` under
+            $HANDBENCH_HOME.
         dataset: the dataset (needed for community uvd files; checked against stores).
         fmt: the predictions' format, ``auto`` to detect.
         gt_format: the ground-truth file's format, ``auto`` to detect.
@@ -144,6 +147,8 @@ def evaluate_files(
     if labels is not None and len(labels) and len(labels) != len(preds):
         raise HandbenchError(f"{len(labels)} --label for {len(preds)} --pred; give one per --pred")
     labels = list(labels) if labels else [Path(p).stem for p in preds]
+    if gt is None:
+        gt = _recorded_store(preds[0])
     if dataset is None and not _names_dataset(gt):
         dataset = _infer_from(preds[0], gt)
     truth = load_ground_truth(gt, dataset=dataset, fmt=gt_format, test_list=test_list)
@@ -236,6 +241,15 @@ class _Scorer:
             )
         )
         return result
+
+
+def _recorded_store(pred) -> Path | None:
+    """The existing store a handbench prediction file records it was made for, or None."""
+    data = read_bytes(pred)
+    if detect_format(pred, data) != "handbench":
+        return None
+    store = header_store(read_header(pred, data))
+    return store if store is not None and store.exists() else None
 
 
 def _names_dataset(gt) -> bool:
