@@ -1562,6 +1562,8 @@ def run_folds(
     stores: dict | None = None,
     out=None,
     label: str | None = None,
+    angles=None,
+    angle_list=None,
     progress: bool = True,
     log: Callable[[str], None] | None = None,
     **benchmark_options,
@@ -1580,6 +1582,10 @@ def run_folds(
         stores: fold -> store path (default ``$HANDBENCH_HOME/prepared/<dataset>-<fold>.zarr``).
         out: the report folder (default :func:`default_folds_dir`).
         label: the method's name (default ``estimator-preset``).
+        angles: a per-frame ``yaw pitch`` file (the community's ``msra_angle.txt``): adds the
+            pooled error by viewpoint (2-degree bins, :func:`metrics.error_by_angle`).
+        angle_list: the frame ids the angle lines follow (``msra_test_list.txt``); default:
+            the pooled frames, line for line.
         **benchmark_options: passed to :func:`run_benchmark` (``preset``, ``params``,
             ``epochs``, ``points``, ``seed``, ``joints``, ``threads``, ``plots`` ...).
 
@@ -1625,12 +1631,34 @@ def run_folds(
         },
         "pooled": _compact(pooled),
     }
+    if angles is not None:
+        doc["viewpoint"] = _viewpoint(spec, joints, layout, pooled_test, angles, angle_list)
     out.mkdir(parents=True, exist_ok=True)
     atomic_write_text(out / FOLDS_FILE, dumps(doc))
     atomic_write_text(out / FOLDS_MARKDOWN_FILE, folds_markdown(doc))
     mean = pooled["mean_error_mm"]
     say(f"folds {label}: {len(chosen)} folds, pooled mean {mean:.2f} mm -> {out}")
     return FoldsResult(out, results, pooled)
+
+
+def _viewpoint(spec, joints_mm, layout, test, angles, angle_list) -> dict:
+    """The pooled error by yaw and by pitch (community bins) of a fold run."""
+    from handbench.core.joints import DATASET_EVAL_LAYOUT, convert_joints
+    from handbench.evaluation import metrics
+    from handbench.evaluation.formats import read_angles
+
+    deg = read_angles(angles, test.frame_ids, test_list=angle_list)
+    eval_layout = DATASET_EVAL_LAYOUT[spec.name]
+    gt = convert_joints(np.asarray(test.joints_mm[:], dtype=np.float64), test.layout, eval_layout)
+    pred = convert_joints(np.round(np.asarray(joints_mm, dtype=np.float64), 4), layout,
+                          eval_layout)  # fmt: skip
+    keep = np.isfinite(gt).all(axis=(1, 2)) & np.isfinite(pred).all(axis=(1, 2))
+    errors = metrics.joint_errors(gt[keep], pred[keep])
+    return {
+        "file": str(angles),
+        "yaw": metrics.error_by_angle(errors, deg[keep, 0], metrics.YAW_BINS_DEG),
+        "pitch": metrics.error_by_angle(errors, deg[keep, 1], metrics.PITCH_BINS_DEG),
+    }
 
 
 def folds_markdown(doc: dict) -> str:
@@ -1647,4 +1675,17 @@ def folds_markdown(doc: dict) -> str:
     lines.append(f"| **all** | {pooled['frames']} | **{pooled['mean_error_mm']:.2f}** |")
     lines += ["", "The pooled row scores every fold's test frames together (as papers report "
               "a leave-one-subject-out benchmark), not the mean of the fold means."]  # fmt: skip
-    return "\n".join(lines) + "\n"
+    view = doc.get("viewpoint")
+    if view:
+        lines += ["", f"## Pooled error by viewpoint ({view['file']}, 2-degree bins)", ""]
+        for name in ("yaw", "pitch"):
+            v = view[name]
+            cells = [c for c in zip(v["bins_deg"], v["mean_error_mm"], v["frames"], strict=True)
+                     if c[2]]  # fmt: skip
+            lines.append(f"| {name} (deg) | " + " | ".join(f"{b:g}" for b, _, _ in cells) + " |")
+            lines.append("|---|" + "---:|" * len(cells))
+            lines.append("| mean error (mm) | " + " | ".join(f"{m:.2f}" for _, m, _ in cells)
+                         + " |")  # fmt: skip
+            lines.append("| frames | " + " | ".join(str(n) for _, _, n in cells) + " |")
+            lines.append("")
+    return "\n".join(lines).rstrip("\n") + "\n"

@@ -101,3 +101,41 @@ def test_train_a_fold_then_predict_and_evaluate_its_subject(home):
     both = runner.invoke(cli, ["train", "--fold", "P3", "--data", str(test), "--estimator",
                                "mean-pose", "--out", str(root / "m2")], env=env)  # fmt: skip
     assert "--fold picks the training stores: drop --data" in str(both.exception or both.output)
+
+
+def test_pooled_error_by_viewpoint(home, tmp_path):
+    """An angle file in the community's format (yaw pitch per frame, in the order of a test
+    list): the bins recomputed here from the fold files."""
+    root, env = home
+    from handbench.datasets import msra as corpus
+
+    ids = [r.frame_id for r in corpus.read(root / "data/msra", "all")]
+    rng = np.random.default_rng(0)
+    angles = np.stack([rng.uniform(-40, 40, len(ids)), rng.uniform(-10, 90, len(ids))], 1)
+    order = rng.permutation(len(ids))  # the list's order is not the pooled one
+    (tmp_path / "list.txt").write_text("".join(f"{ids[i]}\n" for i in order))
+    (tmp_path / "angle.txt").write_text("".join(f"{a:.3f} {b:.3f}\n" for a, b in angles[order]))
+    out = tmp_path / "view"
+    result = CliRunner().invoke(
+        cli, ["benchmark", "--estimator", "mean-pose", "--folds", "all", "--out", str(out),
+              "--angles", str(tmp_path / "angle.txt"), "--angle-list", str(tmp_path / "list.txt"),
+              "-q"], env=env, catch_exceptions=False,
+    )  # fmt: skip
+    assert result.exit_code == 0, result.output
+    view = json.loads((out / "folds.json").read_text())["viewpoint"]
+    per_frame = {}
+    for k in msra.SUBJECTS:
+        test = open_prepared(root / f"prepared/msra-{k}.zarr")
+        pred = read_joints(out / k / "predictions.txt", dataset="msra").joints_mm
+        err = np.linalg.norm(pred - np.asarray(test.joints_mm[:]), axis=-1).mean(axis=1)
+        per_frame.update(zip(test.frame_ids.tolist(), err, strict=True))
+    yaw = np.round(np.round(angles[:, 0], 3) / 2) * 2
+    for b, mean, n in zip(view["yaw"]["bins_deg"], view["yaw"]["mean_error_mm"],
+                          view["yaw"]["frames"], strict=True):  # fmt: skip
+        members = [per_frame[f] for f, y in zip(ids, yaw, strict=True) if y == b]
+        assert n == len(members)
+        assert (mean is None) == (not members)
+        if members:
+            assert mean == pytest.approx(np.mean(members), abs=1e-3)
+    assert sum(view["pitch"]["frames"]) == len(ids)
+    assert "Pooled error by viewpoint" in (out / "folds.md").read_text()

@@ -54,6 +54,18 @@ def _points_list(text: str | None) -> tuple[int, ...]:
     "--dataset",
     help="With --folds: the corpus whose folds run [default: the one corpus with folds].",
 )
+@click.option(
+    "--angles",
+    type=click.Path(path_type=Path),
+    help="With --folds: per-frame 'yaw pitch' lines (the community's msra_angle.txt): adds the "
+    "pooled error by viewpoint.",
+)
+@click.option(
+    "--angle-list",
+    type=click.Path(path_type=Path),
+    help="The frame ids the --angles lines follow (msra_test_list.txt) [default: the pooled "
+    "frames, line for line].",
+)
 @click.option("--preset", help="Named parameter set of the estimator (e.g. tiny, paper).")
 @click.option(
     "--set",
@@ -129,6 +141,8 @@ def benchmark(
     test_path,
     folds,
     dataset,
+    angles,
+    angle_list,
     preset,
     sets,
     epochs,
@@ -173,9 +187,12 @@ def benchmark(
         joints=joints, threads=threads,
     )  # fmt: skip
     if folds is not None:
+        common.update(angles=angles, angle_list=angle_list)
         _run_folds(name, folds, dataset, train_paths, test_path, model_dir, label, out, quiet,
                    common)  # fmt: skip
         return
+    if angles is not None or angle_list is not None:
+        raise HandbenchError("--angles goes with --folds (the pooled leave-one-out score)")
     if not train_paths or test_path is None:
         raise HandbenchError("name the stores: --train STORE --test STORE (or --folds all)")
     result = run_benchmark(

@@ -203,6 +203,45 @@ def seen_unseen(subjects: Sequence[str] | np.ndarray, seen_subjects) -> np.ndarr
     return np.where(seen, "seen", "unseen")
 
 
+#: Viewpoint bins of the community evaluation (xinghaochen/awesome-hand-pose-estimation
+#: ``evaluation/src/compute_error.py``): yaw -40..40 and pitch -10..90 degrees, every 2 degrees.
+YAW_BINS_DEG = np.arange(-40, 41, 2)
+PITCH_BINS_DEG = np.arange(-10, 91, 2)
+ANGLE_BIN_DEG = 2
+
+
+def error_by_angle(errors: np.ndarray, angles_deg: np.ndarray, bins_deg: np.ndarray) -> dict:
+    """Mean error of the frames whose viewpoint angle rounds to each bin (the community's rule:
+    ``round(angle / 2) * 2 == bin``).
+
+    Args:
+        errors: (F, J) per-joint errors in mm.
+        angles_deg: (F,) one viewpoint angle per frame (yaw or pitch), degrees.
+        bins_deg: the bin centres, degrees (:data:`YAW_BINS_DEG`, :data:`PITCH_BINS_DEG`).
+
+    Returns:
+        ``{"bins_deg": [...], "mean_error_mm": [... or None], "frames": [...]}``: each bin's
+        mean over its frames of the frame's mean joint error (None for an empty bin).
+
+    Example:
+        >>> error_by_angle(np.array([[1.0], [3.0], [5.0]]), np.array([0.4, 1.2, 3.1]),
+        ...                np.array([0, 2, 4]))["mean_error_mm"]
+        [1.0, 4.0, None]
+    """
+    errors = _check_errors(errors)
+    angles = np.asarray(angles_deg, dtype=np.float64).reshape(-1)
+    if len(angles) != len(errors):
+        raise ValueError(f"{len(angles)} angles for {len(errors)} frames")
+    per_frame = errors.mean(axis=1)
+    binned = np.round(angles / ANGLE_BIN_DEG) * ANGLE_BIN_DEG
+    means, counts = [], []
+    for b in np.asarray(bins_deg, dtype=np.float64):
+        sel = binned == b
+        counts.append(int(sel.sum()))
+        means.append(float(per_frame[sel].mean()) if sel.any() else None)
+    return {"bins_deg": [float(b) for b in bins_deg], "mean_error_mm": means, "frames": counts}
+
+
 def naive_success_curve(errors: np.ndarray, mode: str, thresholds=THRESHOLDS_MM) -> np.ndarray:
     """Readable reference for :func:`success_curve` (a loop over thresholds, as the community
     script writes it); used by the tests to check the fast version."""
