@@ -166,3 +166,31 @@ def test_missing_tree(tmp_path):
     msg = str(info.value)
     assert msg.startswith(f"ICVL raw tree not found at {tmp_path}")
     assert "Testing/test_seq_1.txt" in msg and icvl.HOMEPAGE in msg
+
+
+def test_synth_prepare_train_predict_evaluate(tmp_path):
+    """The commands end to end on a synthetic ICVL tree (ResPEL's tiny preset, one epoch)."""
+    import json
+
+    from click.testing import CliRunner
+
+    from handbench.cli import cli
+
+    env = {"HANDBENCH_HOME": str(tmp_path)}
+    runner = CliRunner()
+
+    def run(*args):
+        result = runner.invoke(cli, [str(a) for a in args], env=env, catch_exceptions=False)
+        assert result.exit_code == 0, result.output
+        return result.output
+
+    run("synth", "icvl", "--out", tmp_path / "data/icvl", "--frames", 12, "--test-frames", 4, "-q")
+    assert "icvl test: 4 frames" in run("prepare", "icvl", "--points", 512, "-q")
+    run("train", "--data", tmp_path / "prepared/icvl-train.zarr", "--estimator", "respel",
+        "--preset", "tiny", "--epochs", 1, "--out", tmp_path / "models/icvl", "-q")  # fmt: skip
+    run("predict", "--model", tmp_path / "models/icvl", "--data",
+        tmp_path / "prepared/icvl-test.zarr", "-q")  # fmt: skip
+    pred = tmp_path / "predictions/icvl/icvl-test.txt"
+    doc = json.loads(run("evaluate", "--pred", pred, "--json"))
+    assert doc["dataset"] == "icvl" and doc["layout"] == "icvl16" and doc["frames"] == 4
+    assert doc["gt"] == str(tmp_path / "prepared/icvl-test.zarr") and doc["mean_error_mm"] > 0
