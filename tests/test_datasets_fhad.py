@@ -150,3 +150,12 @@ def test_an_empty_skeleton_skips_its_sequence(tmp_path):
         png.unlink()
     (last,) = list(fhad.read(tmp_path, "train"))[2:]
     assert last.frame_id == "Video_files/Subject_1/use_flash/6/depth" and is_skipped(last)
+
+
+def test_skip_sequences_as_a_command_line_string(tree):
+    """``-O skip_sequences=Subject_2/close_milk/4`` arrives as one string, not characters."""
+    root, _ = tree
+    one = [r.frame_id for r in fhad.read(root, "all", skip_sequences="Subject_2/close_milk/4")]
+    same = [r.frame_id for r in fhad.read(root, "all", skip_sequences=("Subject_2/close_milk/4",))]
+    assert one == same and not any("close_milk/4" in f for f in one)
+    assert len(one) == len(list(fhad.read(root, "all", skip_sequences=()))) - 2

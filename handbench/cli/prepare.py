@@ -12,15 +12,11 @@ from pathlib import Path
 
 import click
 
-from handbench.datasets import corpus_names, get_corpus
+from handbench.datasets import common_prepare_options, corpus_names, get_corpus
 from handbench.errors import HandbenchError
 
 #: Keywords every ``prepare_<corpus>`` takes; the others are the corpus's own (``-O KEY=VALUE``).
-GENERIC_KEYWORDS = frozenset(
-    {"root", "out", "split", "points", "workers", "centers", "view_norm", "overwrite",
-     "on_error", "shard", "finalize", "sampling", "seed", "cube_mm", "center_source",
-     "progress"}
-)  # fmt: skip
+GENERIC_KEYWORDS = frozenset(p.name for p in common_prepare_options())
 
 #: Kinds of skip reason the summary of a prepared store lists.
 SHOW_KINDS = 5

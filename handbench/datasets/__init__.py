@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import importlib
 import importlib.metadata
+import inspect
 import warnings
 from pathlib import Path
 
@@ -38,6 +39,7 @@ __all__ = [
     "FrameRecord",
     "corpora",
     "corpus_names",
+    "corpus_prepare",
     "fold_stores",
     "get_corpus",
     "prepare_corpus",
@@ -306,6 +308,57 @@ def prepare_corpus(
         if finalize:
             done[s] = Path(finalize_store(done[s]))
     return done
+
+
+#: prepare_corpus's own keywords that a corpus may offer as one of its options (NYU's
+#: per-subject cubes); the corpus's other options go to its reader.
+_PREPARE_CORPUS_OPTIONS = ("subject_cube_mm",)
+
+
+def common_prepare_options() -> tuple[inspect.Parameter, ...]:
+    """The options every ``prepare_<corpus>`` takes: :func:`prepare_corpus`'s, less ``spec``,
+    ``read_options`` and those a corpus may offer itself (``subject_cube_mm``)."""
+    skip = {"spec", "read_options", *_PREPARE_CORPUS_OPTIONS}
+    return tuple(
+        p for p in inspect.signature(prepare_corpus).parameters.values() if p.name not in skip
+    )
+
+
+def corpus_prepare(name: str, options: dict[str, tuple[object, str]], summary: str):
+    """Build a corpus's ``prepare_<name>``: the common options, then the corpus's own.
+
+    Every corpus prepares the same way (:func:`prepare_corpus`); only its own options differ,
+    so the sixteen common ones are written once, here. The function has a real signature and an
+    ``Args`` section for the corpus's options, which ``handbench prepare DATASET --help`` shows
+    and ``-O KEY=VALUE`` fills.
+
+    Args:
+        name: the corpus (looked up when the function is called).
+        options: option -> (default, description); options that :func:`prepare_corpus`
+            takes itself go to it, the others are reader options.
+        summary: the docstring's first line.
+    """
+    own = [inspect.Parameter(k, inspect.Parameter.KEYWORD_ONLY, default=d)
+           for k, (d, _) in options.items()]  # fmt: skip
+    signature = inspect.Signature([*common_prepare_options(), *own],
+                                  return_annotation="dict[str, Path]")  # fmt: skip
+
+    def prepare(*args, **kwargs):
+        bound = signature.bind(*args, **kwargs)
+        bound.apply_defaults()
+        values = dict(bound.arguments)
+        read_options = {k: values.pop(k) for k in options if k not in _PREPARE_CORPUS_OPTIONS}
+        return prepare_corpus(name, **values, read_options=read_options)
+
+    prepare.__signature__ = signature
+    prepare.__name__ = prepare.__qualname__ = f"prepare_{name}"
+    args = "".join(f"        {k}: {doc}\n" for k, (_, doc) in options.items())
+    prepare.__doc__ = (
+        f"{summary}\n\n    Args:\n{args}"
+        "        (the other arguments: see :func:`handbench.datasets.prepare_corpus`.)\n\n"
+        "    Returns:\n        split -> path of its prepared store.\n"
+    )
+    return prepare
 
 
 def parse_shard(shard) -> tuple[int, int] | None:

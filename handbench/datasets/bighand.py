@@ -42,6 +42,7 @@ import numpy as np
 
 from handbench.core.camera import CAMERAS
 from handbench.core.joints import BIGHAND21
+from handbench.datasets import corpus_prepare
 from handbench.datasets._text import (
     check_on_error,
     load_depth_uint16,
@@ -330,52 +331,18 @@ def _folder_records(root: Path, subject: str, rel: str, ann_path: Path, on_error
         yield skipped(fid, root / fid, f"{root / fid}: not listed in {ann_path}", subject=subject)
 
 
-def prepare_bighand(
-    root=None,
-    out=None,
-    *,
-    split: str = "all",
-    points: int = 2048,
-    workers: int = 1,
-    centers=None,
-    view_norm: bool = True,
-    overwrite: bool = False,
-    on_error: str = "raise",
-    shard=None,
-    finalize: bool = False,
-    sampling: str = "random",
-    seed: int = 0,
-    cube_mm: float | None = None,
-    center_source: str | None = None,
-    progress: bool = True,
-    test_subjects=TEST_SUBJECTS,
-    annotation_dir: str = ANNOTATION_DIR,
-) -> dict[str, Path]:
-    """Prepare the BigHand2.2M raw tree into prepared stores.
-
-    ``split="all"`` writes the ``train`` and ``test`` stores (one each); a single store of every
-    subject comes from ``test_subjects=()`` with ``split="train"``.
-
-    Args:
-        test_subjects: subjects held out for ``test``, numbers or Subject_<n> names (default
-            :data:`TEST_SUBJECTS`; an empty value puts every subject in ``train``).
-        annotation_dir: the annotation folder below the root (default
-            :data:`ANNOTATION_DIR`, UNCONFIRMED).
-        (the other arguments: see :func:`handbench.datasets.prepare_corpus`.)
-
-    Returns:
-        split -> path of its prepared store.
-    """
-    from handbench.datasets import prepare_corpus
-
-    return prepare_corpus(
-        SPEC, root, out, split=split, points=points, workers=workers, centers=centers,
-        view_norm=view_norm, overwrite=overwrite, on_error=on_error, shard=shard,
-        finalize=finalize, sampling=sampling, seed=seed, cube_mm=cube_mm,
-        center_source=center_source, progress=progress,
-        read_options={"test_subjects": normalise_subjects(test_subjects),
-                      "annotation_dir": annotation_dir},
-    )  # fmt: skip
+prepare_bighand = corpus_prepare(
+    NAME,
+    {
+        "test_subjects": (TEST_SUBJECTS, "subjects held out for ``test``, numbers or Subject_<n> "
+                          "names (default :data:`TEST_SUBJECTS`; an empty value puts every "
+                          "subject in ``train``)."),
+        "annotation_dir": (ANNOTATION_DIR, "the annotation folder below the root (default "
+                           ":data:`ANNOTATION_DIR`)."),
+    },
+    "Prepare the BigHand2.2M raw tree into prepared stores (``split='all'``: ``train`` and "
+    "``test``, one store each).",
+)  # fmt: skip
 
 
 SPEC = CorpusSpec(

@@ -40,6 +40,7 @@ import numpy as np
 
 from handbench.core.camera import CAMERAS
 from handbench.core.joints import BIGHAND21
+from handbench.datasets import corpus_prepare
 from handbench.datasets._text import (
     check_on_error,
     load_depth_uint16,
@@ -201,7 +202,8 @@ def read(
         root: the raw tree (``Video_files/``, one of :data:`ANNOTATION_DIRS`).
         split: ``train``, ``test`` or ``all``.
         train_subjects: subjects of ``train`` (default :data:`TRAIN_SUBJECTS`).
-        skip_sequences: sequences to leave out (default :data:`SKIP_SEQUENCES`; ``()`` keeps all).
+        skip_sequences: sequences to leave out, a sequence or a comma-separated string (default
+            :data:`SKIP_SEQUENCES`; ``()`` keeps all).
         on_error: ``"raise"`` or ``"skip"`` (malformed lines and unmatched depth images become
             skipped records naming ``file:line``).
 
@@ -216,7 +218,9 @@ def read(
     if split not in SPLITS:
         raise HandbenchError(f"unknown FHAD split {split!r}: choose one of {', '.join(SPLITS)}")
     root = Path(root)
-    skip = {s.strip("/") for s in (skip_sequences or ())}
+    if isinstance(skip_sequences, str):  # "-O skip_sequences=Subject_2/close_milk/4"
+        skip_sequences = [s for s in skip_sequences.split(",") if s.strip()]
+    skip = {s.strip().strip("/") for s in (skip_sequences or ())}
     ann_dir = annotation_dir(root)
     seqs = [s for s in _check_tree(root, ann_dir) if s not in skip]
     chosen = split_subjects(split, {subject_number(s.split("/", 1)[0]) for s in seqs},
@@ -294,51 +298,17 @@ def _ranges(indices: list[int]) -> str:
     return f"{indices[0]}, {indices[1]} ... {indices[-1]} ({len(indices)} in all)"
 
 
-def prepare_fhad(
-    root=None,
-    out=None,
-    *,
-    split: str = "all",
-    points: int = 2048,
-    workers: int = 1,
-    centers=None,
-    view_norm: bool = True,
-    overwrite: bool = False,
-    on_error: str = "raise",
-    shard=None,
-    finalize: bool = False,
-    sampling: str = "random",
-    seed: int = 0,
-    cube_mm: float | None = None,
-    center_source: str | None = None,
-    progress: bool = True,
-    train_subjects=TRAIN_SUBJECTS,
-    skip_sequences=SKIP_SEQUENCES,
-) -> dict[str, Path]:
-    """Prepare the FHAD raw tree into prepared stores (cross-subject pose split).
-
-    Args:
-        train_subjects: subjects of ``train``; the others are ``test`` (default
-            :data:`TRAIN_SUBJECTS`, the cross-subject pose protocol).
-        skip_sequences: Subject_<s>/<action>/<seq> sequences left out of every split (default
-            :data:`SKIP_SEQUENCES`, the protocol's three; an empty value keeps all).
-        (the other arguments: see :func:`handbench.datasets.prepare_corpus`.)
-
-    Returns:
-        split -> path of its prepared store.
-    """
-    from handbench.datasets import prepare_corpus
-
-    if isinstance(skip_sequences, str):
-        skip_sequences = tuple(s for s in skip_sequences.split(",") if s.strip())
-    return prepare_corpus(
-        SPEC, root, out, split=split, points=points, workers=workers, centers=centers,
-        view_norm=view_norm, overwrite=overwrite, on_error=on_error, shard=shard,
-        finalize=finalize, sampling=sampling, seed=seed, cube_mm=cube_mm,
-        center_source=center_source, progress=progress,
-        read_options={"train_subjects": normalise_subjects(train_subjects),
-                      "skip_sequences": tuple(skip_sequences or ())},
-    )  # fmt: skip
+prepare_fhad = corpus_prepare(
+    NAME,
+    {
+        "train_subjects": (TRAIN_SUBJECTS, "subjects of ``train``; the others are ``test`` "
+                           "(default :data:`TRAIN_SUBJECTS`, the cross-subject pose protocol)."),
+        "skip_sequences": (SKIP_SEQUENCES, "Subject_<s>/<action>/<seq> sequences left out of "
+                           "every split (default :data:`SKIP_SEQUENCES`, the protocol's three; an "
+                           "empty value keeps all)."),
+    },
+    "Prepare the FHAD raw tree into prepared stores (the cross-subject pose split).",
+)  # fmt: skip
 
 
 SPEC = CorpusSpec(

@@ -42,6 +42,7 @@ import numpy as np
 
 from handbench.core.camera import CAMERAS
 from handbench.core.joints import BIGHAND21
+from handbench.datasets import corpus_prepare
 from handbench.datasets._text import (
     check_on_error,
     load_depth_uint16,
@@ -370,51 +371,18 @@ def _records(root, split, frames, boxes, box_errors, ann, subjects_file, on_erro
         yield skipped(fid, images_dir / name, f"{joints_of[name][1]}: frame not in {frames.path}")
 
 
-def prepare_hands2017(
-    root=None,
-    out=None,
-    *,
-    split: str = "all",
-    points: int = 2048,
-    workers: int = 1,
-    centers=None,
-    view_norm: bool = True,
-    overwrite: bool = False,
-    on_error: str = "raise",
-    shard=None,
-    finalize: bool = False,
-    sampling: str = "random",
-    seed: int = 0,
-    cube_mm: float | None = None,
-    center_source: str | None = None,
-    progress: bool = True,
-    test_annotation=None,
-    subjects_file=None,
-) -> dict[str, Path]:
-    """Prepare the HANDS2017 raw tree into prepared stores (one per split).
-
-    Test frames are centred on their bounding boxes unless ``centers`` or ``center_source`` say
-    otherwise; frames a centre file marks ``invalid`` are skipped with that reason.
-
-    Args:
-        test_annotation: test ground truth in the training line format (default
-            frame/Test_Annotation.txt when present; UNCONFIRMED name).
-        subjects_file: ``image_D%08d.png<TAB>subject`` lines for one split (default
-            training/Training_Subjects.txt or frame/Test_Subjects.txt when present).
-        (the other arguments: see :func:`handbench.datasets.prepare_corpus`.)
-
-    Returns:
-        split -> path of its prepared store.
-    """
-    from handbench.datasets import prepare_corpus
-
-    return prepare_corpus(
-        SPEC, root, out, split=split, points=points, workers=workers, centers=centers,
-        view_norm=view_norm, overwrite=overwrite, on_error=on_error, shard=shard,
-        finalize=finalize, sampling=sampling, seed=seed, cube_mm=cube_mm,
-        center_source=center_source, progress=progress,
-        read_options={"test_annotation": test_annotation, "subjects_file": subjects_file},
-    )  # fmt: skip
+prepare_hands2017 = corpus_prepare(
+    NAME,
+    {
+        "test_annotation": (None, "test ground truth in the training line format (default "
+                            "frame/Test_Annotation.txt when present; UNCONFIRMED name)."),
+        "subjects_file": (None, "``image_D%08d.png<TAB>subject`` lines for one split (default "
+                          "training/Training_Subjects.txt or frame/Test_Subjects.txt when "
+                          "present)."),
+    },
+    "Prepare the HANDS2017 raw tree into prepared stores (one per split); test frames are "
+    "centred on their bounding boxes unless ``centers`` or ``center_source`` say otherwise.",
+)  # fmt: skip
 
 
 SPEC = CorpusSpec(

@@ -40,6 +40,7 @@ import numpy as np
 
 from handbench.core.camera import CAMERAS, uvd_to_xyz
 from handbench.core.joints import ICVL16
+from handbench.datasets import corpus_prepare
 from handbench.datasets._text import (
     check_on_error,
     missing_tree_error,
@@ -201,44 +202,14 @@ def read(
             )
 
 
-def prepare_icvl(
-    root=None,
-    out=None,
-    *,
-    split: str = "all",
-    points: int = 2048,
-    workers: int = 1,
-    centers=None,
-    view_norm: bool = True,
-    overwrite: bool = False,
-    on_error: str = "raise",
-    shard=None,
-    finalize: bool = False,
-    sampling: str = "random",
-    seed: int = 0,
-    cube_mm: float | None = None,
-    center_source: str | None = None,
-    progress: bool = True,
-    rotated: bool = True,
-) -> dict[str, Path]:
-    """Prepare the ICVL raw tree into prepared stores (one per split).
-
-    Args:
-        rotated: keep the training list's in-plane rotated copies (default, as released and as
-            V2V-PoseNet trains); ``False`` keeps the originals only.
-        (the other arguments: see :func:`handbench.datasets.prepare_corpus`.)
-
-    Returns:
-        split -> path of its prepared store.
-    """
-    from handbench.datasets import prepare_corpus
-
-    return prepare_corpus(
-        SPEC, root, out, split=split, points=points, workers=workers, centers=centers,
-        view_norm=view_norm, overwrite=overwrite, on_error=on_error, shard=shard,
-        finalize=finalize, sampling=sampling, seed=seed, cube_mm=cube_mm,
-        center_source=center_source, progress=progress, read_options={"rotated": bool(rotated)},
-    )  # fmt: skip
+prepare_icvl = corpus_prepare(
+    NAME,
+    {
+        "rotated": (True, "keep the training list's in-plane rotated copies (default, as "
+                    "released and as V2V-PoseNet trains); ``False`` keeps the originals only."),
+    },
+    "Prepare the ICVL raw tree into prepared stores (one per split).",
+)  # fmt: skip
 
 
 SPEC = CorpusSpec(

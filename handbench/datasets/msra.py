@@ -42,6 +42,7 @@ import numpy as np
 
 from handbench.core.camera import CAMERAS
 from handbench.core.joints import MSRA21
+from handbench.datasets import corpus_prepare
 from handbench.datasets._text import (
     check_on_error,
     missing_tree_error,
@@ -239,41 +240,9 @@ def _gesture_records(root: Path, subject: str, gesture: str, on_error: str):
                       subject=subject)  # fmt: skip
 
 
-def prepare_msra(
-    root=None,
-    out=None,
-    *,
-    split: str = "all",
-    points: int = 2048,
-    workers: int = 1,
-    centers=None,
-    view_norm: bool = True,
-    overwrite: bool = False,
-    on_error: str = "raise",
-    shard=None,
-    finalize: bool = False,
-    sampling: str = "random",
-    seed: int = 0,
-    cube_mm: float | None = None,
-    center_source: str | None = None,
-    progress: bool = True,
-) -> dict[str, Path]:
-    """Prepare the MSRA raw tree: one store per subject (``split="all"``), or one subject.
-
-    Args:
-        (see :func:`handbench.datasets.prepare_corpus`; the splits are the subjects.)
-
-    Returns:
-        subject -> path of its prepared store.
-    """
-    from handbench.datasets import prepare_corpus
-
-    return prepare_corpus(
-        SPEC, root, out, split=split, points=points, workers=workers, centers=centers,
-        view_norm=view_norm, overwrite=overwrite, on_error=on_error, shard=shard,
-        finalize=finalize, sampling=sampling, seed=seed, cube_mm=cube_mm,
-        center_source=center_source, progress=progress,
-    )  # fmt: skip
+prepare_msra = corpus_prepare(
+    NAME, {}, "Prepare the MSRA raw tree: one store per subject (``split='all'``), or one."
+)
 
 
 SPEC = CorpusSpec(

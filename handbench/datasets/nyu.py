@@ -30,6 +30,7 @@ import numpy as np
 from handbench.core.atomic import NotRegularFile, open_regular
 from handbench.core.camera import CAMERAS, MAX_ABS_COORDINATE, native_to_canonical
 from handbench.core.joints import NYU14, NYU36
+from handbench.datasets import corpus_prepare
 from handbench.datasets._text import (
     check_on_error,
     missing_tree_error,
@@ -341,68 +342,17 @@ def _check_views(views) -> tuple[int, ...]:
     return views
 
 
-def prepare_nyu(
-    root=None,
-    out=None,
-    *,
-    split: str = "all",
-    points: int = 2048,
-    workers: int = 1,
-    centers=None,
-    view_norm: bool = True,
-    overwrite: bool = False,
-    on_error: str = "raise",
-    shard=None,
-    finalize: bool = False,
-    sampling: str = "random",
-    seed: int = 0,
-    cube_mm: float | None = None,
-    center_source: str | None = None,
-    progress: bool = True,
-    views=DEFAULT_VIEWS,
-    subject_cube_mm: dict | None = None,
-) -> dict[str, Path]:
-    """Prepare NYU's raw tree into prepared stores (one per split).
-
-    Args:
-        root: the raw tree; default ``$HANDBENCH_DATA/nyu``.
-        out: the store (one split) or the folder of stores (``split="all"``); default under
-            ``$HANDBENCH_HOME/prepared``.
-        split: ``train``, ``test`` or ``all`` (both, one store each).
-        views: Kinects to read: ``(1,)`` (the front view) or ``(1, 2, 3)`` for three-view
-            training (on the command line ``-O views=1,2,3``).
-        subject_cube_mm: per-subject cube edges (mm) overriding ``cube_mm``, e.g.
-            ``{"2": 250.0}`` (:data:`SUBJECT2_CUBE_MM_OPTION`, ``-O subject_cube_mm=2:250``)
-            for test subject 2's smaller hand.
-        cube_mm: crop cube edge in mm (default :data:`CUBE_MM`).
-        (the other arguments: see :func:`handbench.datasets.prepare_corpus`.)
-
-    Returns:
-        split -> path of its prepared store.
-    """
-    from handbench.datasets import prepare_corpus
-
-    return prepare_corpus(
-        SPEC,
-        root,
-        out,
-        split=split,
-        points=points,
-        workers=workers,
-        centers=centers,
-        view_norm=view_norm,
-        overwrite=overwrite,
-        on_error=on_error,
-        shard=shard,
-        finalize=finalize,
-        sampling=sampling,
-        seed=seed,
-        cube_mm=cube_mm,
-        center_source=center_source,
-        progress=progress,
-        subject_cube_mm=subject_cube_mm,
-        read_options={"views": _check_views(views)},
-    )
+prepare_nyu = corpus_prepare(
+    NAME,
+    {
+        "views": (DEFAULT_VIEWS, "Kinects to read: ``(1,)`` (the front view) or ``(1, 2, 3)`` "
+                  "for three-view training (on the command line ``-O views=1,2,3``)."),
+        "subject_cube_mm": (None, "per-subject cube edges (mm) overriding ``cube_mm``, e.g. "
+                            '``{"2": 250.0}`` (:data:`SUBJECT2_CUBE_MM_OPTION`, ``-O '
+                            "subject_cube_mm=2:250``) for test subject 2's smaller hand."),
+    },
+    "Prepare NYU's raw tree into prepared stores (one per split).",
+)  # fmt: skip
 
 
 SPEC = CorpusSpec(
