@@ -76,7 +76,9 @@ TEST_ANNOTATION_FILE = "frame/Test_Annotation.txt"
 SUBJECT_FILES = {"train": "training/Training_Subjects.txt", "test": "frame/Test_Subjects.txt"}
 #: Depth image name of frame ``i`` (1-based, 8 digits).
 IMAGE_PATTERN = "image_D{index:08d}.png"
-_IMAGE_RE = re.compile(r"^image_D\d{8}\.png$")
+#: The regular expression of an image name, its 8-digit index as group ``index``.
+IMAGE_NAME_RE = r"image_D(?P<index>\d{8})\.png"
+_IMAGE_RE = re.compile(f"^{IMAGE_NAME_RE}$")
 
 NUM_VALUES = 3 * BIGHAND21.num_joints
 #: Crop cube edge (mm): the larger of the 200-250 mm in use, so that large hands are not cut.
@@ -152,6 +154,14 @@ def split_path(root: Path, rel: str) -> Path:
     first, _, rest = rel.partition("/")
     split = {d: s for s, d in SPLIT_DIRS.items()}.get(first)
     return Path(root) / rel if split is None else split_dir(root, split) / rest
+
+
+def test_frame_index(frame_id: str) -> int | None:
+    """1-based index of a test frame from its id (``frame/images/image_D00000001.png``, bare
+    ``image_D00000001.png`` or with backslashes), or None for anything else."""
+    prefix = re.escape(f"{SPLIT_DIRS['test']}/{IMAGES_DIR}/")
+    match = re.fullmatch(f"(?:{prefix})?{IMAGE_NAME_RE}", frame_id.replace("\\", "/"))
+    return int(match.group("index")) if match else None
 
 
 def frame_id(split: str, name: str) -> str:

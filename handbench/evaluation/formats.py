@@ -66,6 +66,7 @@ from handbench.core.camera import (
     xyz_to_uvd,
 )
 from handbench.core.joints import DATASET_EVAL_LAYOUT, DATASET_LAYOUT, convert_joints, get_layout
+from handbench.datasets import hands2017
 from handbench.errors import HandbenchError, InputFormatError, quote
 from handbench.evaluation.metrics import as_str_array
 
@@ -94,7 +95,7 @@ COMMUNITY_DECIMALS = 3
 #: NYU's test set: Kinect 1 frames ``test/depth_1_0000001.png`` ... ``test/depth_1_0008252.png``.
 NYU_TEST_FRAMES = 8252
 #: Folder of HANDS2017 test frames; bare ``image_D%08d.png`` names are taken to live there.
-HANDS2017_TEST_DIR = "frame/images"
+HANDS2017_TEST_DIR = hands2017.frame_id("test", "").rstrip("/")
 
 #: The UTF-8 byte-order mark some editors put at the start of a text file.
 UTF8_BOM = b"\xef\xbb\xbf"

@@ -28,6 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from handbench.core.atomic import atomic_path
+from handbench.datasets import hands2017 as corpus
 from handbench.errors import HandbenchError, InputFormatError, quote
 from handbench.evaluation.formats import (
     FORMATS,
@@ -53,7 +54,7 @@ MAX_BYTES_PER_FRAME = 2048
 # --- UNCONFIRMED conventions (docs/hands2017.md) ---------------------------------------------
 #: Frame name of test frame i: Windows separators, as GraphLSTM's and PixelwiseRegression's
 #: writers (A2J writes forward slashes).
-FRAME_NAME_FORMAT = "frame\\images\\image_D{index:08d}.png"
+FRAME_NAME_FORMAT = corpus.frame_id("test", corpus.IMAGE_PATTERN).replace("/", "\\")
 #: Separator between the name and each value.
 FIELD_SEPARATOR = "\t"
 #: Whether each line ends with a separator before the newline (A2J writes one; GraphLSTM not).
@@ -70,8 +71,10 @@ ZIP_COMPRESSLEVEL = 1
 ZIP_DATE_TIME = (1980, 1, 1, 0, 0, 0)
 
 # frame\images\image_D00000001.png, frame/images/image_D00000001.png or image_D00000001.png
-_NAME = re.compile(r"(?:frame(?P<sep>[\\/])images(?P=sep))?image_D(?P<index>\d{8})\.png")
-_ID = re.compile(r"(?:frame/images/)?image_D(\d{8})\.png")
+_NAME = re.compile(
+    rf"(?:{re.escape(corpus.SPLIT_DIRS['test'])}(?P<sep>[\\/]){re.escape(corpus.IMAGES_DIR)}"
+    rf"(?P=sep))?{corpus.IMAGE_NAME_RE}"
+)
 
 
 def frame_name(index: int) -> str:
@@ -81,9 +84,8 @@ def frame_name(index: int) -> str:
 
 def frame_index(frame_id: str) -> int | None:
     """1-based test frame index of a handbench id (``frame/images/image_D00000001.png`` or a
-    bare ``image_D00000001.png``), or None."""
-    match = _ID.fullmatch(frame_id.replace("\\", "/"))
-    return int(match.group(1)) if match else None
+    bare ``image_D00000001.png``), or None: the corpus module's rule."""
+    return corpus.test_frame_index(frame_id)
 
 
 def expected_frames(
