@@ -10,7 +10,7 @@ import pytest
 from click.testing import CliRunner
 
 from handbench.cli import cli, main
-from handbench.cli.train import load_recipe, parse_value
+from handbench.cli.train import load_recipe
 from handbench.estimators import load_estimator, make_estimator
 from handbench.testing import make_fake_pointset
 from handbench.testing.fakes import write_fake_store
@@ -372,13 +372,6 @@ def test_recipe_errors(tmp_path, capsys):
     bad.write_text("[train\n")
     err = error_of(["train", "--recipe", str(bad), "--out", str(tmp_path / "m")], capsys)
     assert "not valid TOML" in err
-
-
-def test_parse_value():
-    assert parse_value("64") == 64 and parse_value("0.5") == 0.5
-    assert parse_value("true") is True and parse_value("None") is None
-    assert parse_value("256,512") == (256, 512) and parse_value("[1, 2]") == (1, 2)
-    assert parse_value("detection") == "detection"
 
 
 def test_estimators_command():

@@ -12,6 +12,7 @@ from pathlib import Path
 
 import click
 
+from handbench.cli.options import parse_pairs
 from handbench.datasets import common_prepare_options, corpus_names, get_corpus
 from handbench.errors import HandbenchError
 
@@ -20,8 +21,6 @@ GENERIC_KEYWORDS = frozenset(p.name for p in common_prepare_options())
 
 #: Kinds of skip reason the summary of a prepared store lists.
 SHOW_KINDS = 5
-_NUMBER_RE = re.compile(r"^[-+]?(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?$")
-_PAIR_RE = re.compile(r"^[\w.-]+:[-+]?(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?$")
 
 
 def corpus_options(spec) -> dict[str, inspect.Parameter]:
@@ -34,49 +33,14 @@ def corpus_options(spec) -> dict[str, inspect.Parameter]:
     }
 
 
-def _scalar(text: str):
-    low = text.lower()
-    if low in ("true", "yes", "on"):
-        return True
-    if low in ("false", "no", "off"):
-        return False
-    if low == "none":
-        return None
-    if _NUMBER_RE.match(text):
-        return int(text) if re.fullmatch(r"[-+]?\d+", text) else float(text)
-    return text
-
-
-def parse_option_value(text: str):
-    """Convert a ``-O KEY=VALUE`` value.
-
-    ``1,2,3`` -> ``(1, 2, 3)``; ``2:250`` -> ``{"2": 250}``; ``true``/``false``; numbers; ``none``;
-    an empty value -> ``()``; anything else stays a string (paths).
-    """
-    text = text.strip()
-    if text == "":
-        return ()
-    items = [t.strip() for t in text.split(",") if t.strip()]
-    if items and all(_PAIR_RE.match(t) for t in items):
-        return {k: _scalar(v) for k, v in (t.split(":", 1) for t in items)}
-    if "," in text:
-        return tuple(_scalar(t) for t in items)
-    return _scalar(text)
-
-
 def parse_options(spec, pairs) -> dict:
     """``("views=1,2,3",)`` -> ``{"views": (1, 2, 3)}``, checked against the corpus's options."""
     known = corpus_options(spec)
-    out = {}
-    for pair in pairs:
-        key, sep, value = pair.partition("=")
-        key = key.strip().replace("-", "_")
-        if not sep or not key:
-            raise HandbenchError(f"-O expects KEY=VALUE, got {pair!r}")
+    out = parse_pairs(pairs, "-O")
+    for key in out:
         if key not in known:
             names = ", ".join(known) or "none"
             raise HandbenchError(f"{spec.name} has no option {key!r}: its options are {names}")
-        out[key] = parse_option_value(value)
     return out
 
 

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import contextlib
 import inspect
-import json
 import os
 import shutil
 import sys
@@ -19,7 +18,9 @@ from pathlib import Path
 
 import click
 
+from handbench.cli.options import parse_pairs
 from handbench.errors import HandbenchError
+from handbench.estimators.base import tuplify
 
 #: Files ``handbench train`` writes into MODEL_DIR (``--overwrite`` removes only these).
 MODEL_FILES = ("estimator.json", "weights.pt", "mean_pose.npy", "checkpoint.pt", "train_log.jsonl")
@@ -39,40 +40,9 @@ threads_option = click.option(
 
 
 # --- option parsing ------------------------------------------------------------------------------
-def parse_value(text: str):
-    """A ``--set KEY=VALUE`` value: JSON (``64``, ``0.5``, ``true``, ``[256, 512]``), Python-style
-    ``True`` / ``None``, ``256,512`` (a tuple), else the string itself."""
-    text = text.strip()
-    low = text.lower()
-    if low in ("true", "false"):
-        return low == "true"
-    if low in ("none", "null"):
-        return None
-    try:
-        value = json.loads(text)
-    except json.JSONDecodeError:
-        if "," in text:
-            return tuple(parse_value(t) for t in text.split(",") if t.strip())
-        return text
-    return _tuplify(value)
-
-
-def _tuplify(value):
-    if isinstance(value, list):
-        return tuple(_tuplify(v) for v in value)
-    return value
-
-
 def parse_sets(pairs) -> dict:
-    """``("width=64", "version=detection")`` -> ``{"width": 64, "version": "detection"}``."""
-    out = {}
-    for pair in pairs:
-        key, sep, value = pair.partition("=")
-        key = key.strip().replace("-", "_")
-        if not sep or not key:
-            raise HandbenchError(f"--set expects KEY=VALUE, got {pair!r}")
-        out[key] = parse_value(value)
-    return out
+    """``--set KEY=VALUE`` pairs as estimator parameters (see :mod:`handbench.cli.options`)."""
+    return parse_pairs(pairs, "--set")
 
 
 def load_recipe(path) -> dict:
@@ -106,7 +76,7 @@ def load_recipe(path) -> dict:
             f"{path}: unknown [train] keys {', '.join(unknown)}; known: "
             f"{', '.join(sorted(RECIPE_TRAIN_KEYS))}"
         )
-    train["params"] = {k: _tuplify(v) for k, v in train.get("params", {}).items()}
+    train["params"] = {k: tuplify(v) for k, v in train.get("params", {}).items()}
     return doc
 
 

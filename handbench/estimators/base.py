@@ -83,10 +83,11 @@ def _check_param_value(name: str, value) -> None:
     )
 
 
-def _tuplify(value):
-    """JSON has no tuples: turn the lists read back from ``estimator.json`` into tuples."""
+def tuplify(value):
+    """JSON and TOML have no tuples: their arrays as tuples (parameters are compared and
+    hashed as tuples), e.g. the lists read back from ``estimator.json``."""
     if isinstance(value, list):
-        return tuple(_tuplify(v) for v in value)
+        return tuple(tuplify(v) for v in value)
     return value
 
 
@@ -256,7 +257,7 @@ class Estimator:
                     f"{cls.name!r}: load it with handbench.estimators.load_estimator"
                 )
         est = target()
-        params = {k: _tuplify(v) for k, v in doc["params"].items()}
+        params = {k: tuplify(v) for k, v in doc["params"].items()}
         try:
             est.set_params(**params)
         except HandbenchError as exc:

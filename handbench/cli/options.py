@@ -1,0 +1,68 @@
+"""The one ``KEY=VALUE`` parser of the command line (``train --set``, ``benchmark --set``,
+``prepare -O``): the same text means the same value everywhere."""
+
+from __future__ import annotations
+
+import json
+import re
+
+from handbench.errors import HandbenchError
+from handbench.estimators.base import tuplify
+
+_NUMBER_RE = re.compile(r"^[-+]?(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?$")
+_PAIR_RE = re.compile(r"^[\w.-]+:[-+]?(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?$")
+_TRUE, _FALSE, _NONE = ("true", "yes", "on"), ("false", "no", "off"), ("none", "null")
+
+
+def _scalar(text: str):
+    low = text.lower()
+    if low in _TRUE or low in _FALSE:
+        return low in _TRUE
+    if low in _NONE:
+        return None
+    if _NUMBER_RE.match(text):
+        return int(text) if re.fullmatch(r"[-+]?\d+", text) else float(text)
+    return text
+
+
+def parse_value(text: str):
+    """A ``KEY=VALUE`` value.
+
+    ``64`` and ``0.5`` are numbers; ``true``/``yes``/``on`` and ``false``/``no``/``off`` booleans;
+    ``none``/``null`` None; ``256,512`` a tuple; ``2:250,3:200`` a mapping ``{"2": 250, ...}``; a
+    JSON array or object (``[256, 512]``) its value (arrays as tuples); an empty value ``()``;
+    anything else the string itself (a path, a name).
+
+    Example:
+        >>> parse_value("256,512"), parse_value("2:250"), parse_value("detection")
+        ((256, 512), {'2': 250}, 'detection')
+    """
+    text = text.strip()
+    if text == "":
+        return ()
+    if text[0] in "[{":
+        try:
+            return tuplify(json.loads(text))
+        except json.JSONDecodeError:
+            pass  # not JSON after all: read it as text below
+    items = [t.strip() for t in text.split(",") if t.strip()]
+    if items and all(_PAIR_RE.match(t) for t in items):
+        return {k: _scalar(v) for k, v in (t.split(":", 1) for t in items)}
+    if "," in text:
+        return tuple(_scalar(t) for t in items)
+    return _scalar(text)
+
+
+def parse_pairs(pairs, flag: str) -> dict:
+    """``("width=64", "version=detection")`` -> ``{"width": 64, "version": "detection"}``.
+
+    Keys may use ``-`` for ``_``. A pair without ``=`` is one line naming ``flag``.
+    """
+    out = {}
+    for pair in pairs:
+        key, sep, value = pair.partition("=")
+        key = key.strip().replace("-", "_")
+        if not sep or not key:
+            raise HandbenchError(f"{flag} expects KEY=VALUE, got {pair!r}")
+        out[key] = parse_value(value)
+    return out
