@@ -288,9 +288,9 @@ def fit_or_load(
 
 
 def _clear_model_dir(model_dir: Path) -> None:
-    from handbench.cli.train import MODEL_FILES
+    from handbench.estimators import model_files
 
-    for name in (*MODEL_FILES, PROVENANCE_FILE):
+    for name in (*model_files(), PROVENANCE_FILE):
         (model_dir / name).unlink(missing_ok=True)
 
 
@@ -1377,7 +1377,7 @@ def run_ablation(
             docs/demo.md; None: torch's choice).
         progress: progress bars and stage lines on stderr.
     """
-    from handbench.cli.train import load_recipe
+    from handbench.recipes import load_recipe
 
     doc = load_recipe(recipe)
     ablation = doc.get("ablation")

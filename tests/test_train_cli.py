@@ -10,8 +10,8 @@ import pytest
 from click.testing import CliRunner
 
 from handbench.cli import cli, main
-from handbench.cli.train import load_recipe
 from handbench.estimators import load_estimator, make_estimator
+from handbench.recipes import load_recipe
 from handbench.testing import make_fake_pointset
 from handbench.testing.fakes import write_fake_store
 

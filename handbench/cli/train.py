@@ -20,14 +20,9 @@ import click
 
 from handbench.cli.options import parse_pairs
 from handbench.errors import HandbenchError
-from handbench.estimators.base import tuplify
+from handbench.estimators import model_files
+from handbench.recipes import load_recipe, store_path
 
-#: Files ``handbench train`` writes into MODEL_DIR (``--overwrite`` removes only these).
-MODEL_FILES = ("estimator.json", "weights.pt", "mean_pose.npy", "checkpoint.pt", "train_log.jsonl")
-#: Keys a recipe's [train] table may hold.
-RECIPE_TRAIN_KEYS = frozenset(
-    {"estimator", "preset", "epochs", "batch_size", "seed", "joints", "params", "device", "val"}
-)
 #: Datasets whose community results format is uvd (``--format uvd``).
 UVD_DATASETS = ("nyu", "icvl", "msra")
 #: ``--threads`` of train, predict and benchmark.
@@ -43,52 +38,6 @@ threads_option = click.option(
 def parse_sets(pairs) -> dict:
     """``--set KEY=VALUE`` pairs as estimator parameters (see :mod:`handbench.cli.options`)."""
     return parse_pairs(pairs, "--set")
-
-
-def load_recipe(path) -> dict:
-    """Read a recipe (TOML, see ``recipes/README.md``) and check its [train] table.
-
-    Returns:
-        the parsed document; ``doc["train"]["params"]`` has tuples where TOML has arrays.
-    """
-    try:
-        import tomllib
-    except ModuleNotFoundError:  # Python 3.10
-        try:
-            import tomli as tomllib
-        except ModuleNotFoundError:
-            raise HandbenchError(
-                "reading recipes on Python 3.10 needs `pip install tomli`"
-            ) from None
-    path = Path(path)
-    try:
-        doc = tomllib.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise HandbenchError(f"{path}: recipe not found") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise HandbenchError(f"{path}: not valid TOML ({exc})") from None
-    train = doc.get("train")
-    if not isinstance(train, dict) or "estimator" not in train:
-        raise HandbenchError(f"{path}: a recipe needs a [train] table naming the estimator")
-    unknown = sorted(set(train) - RECIPE_TRAIN_KEYS)
-    if unknown:
-        raise HandbenchError(
-            f"{path}: unknown [train] keys {', '.join(unknown)}; known: "
-            f"{', '.join(sorted(RECIPE_TRAIN_KEYS))}"
-        )
-    train["params"] = {k: tuplify(v) for k, v in train.get("params", {}).items()}
-    return doc
-
-
-def store_path(name) -> Path:
-    """A store named in a recipe: a path (``*.zarr``, absolute, or with a ``/``), else a name
-    under ``$HANDBENCH_HOME/prepared`` (``nyu-train`` -> ``.../prepared/nyu-train.zarr``)."""
-    from handbench.paths import handbench_home
-
-    path = Path(str(name)).expanduser()
-    if path.suffix == ".zarr" or path.is_absolute() or "/" in str(name):
-        return path
-    return handbench_home() / "prepared" / f"{name}.zarr"
 
 
 def _open_store(path):
@@ -145,13 +94,13 @@ def _replace_model(staging: Path, out: Path) -> None:
     which no command takes for a model, and the new model whole in ``staging``).
     """
     out.mkdir(parents=True, exist_ok=True)
-    (out / MODEL_FILES[0]).unlink(missing_ok=True)
-    for name in MODEL_FILES[1:]:
+    (out / model_files()[0]).unlink(missing_ok=True)
+    for name in model_files()[1:]:
         if (staging / name).exists():
             os.replace(staging / name, out / name)
         else:  # the old model's file that the new one does not have (e.g. mean_pose.npy)
             (out / name).unlink(missing_ok=True)
-    os.replace(staging / MODEL_FILES[0], out / MODEL_FILES[0])
+    os.replace(staging / model_files()[0], out / model_files()[0])
     shutil.rmtree(staging, ignore_errors=True)
 
 

@@ -78,6 +78,17 @@ class EstimatorEntry:
         return cls
 
 
+def model_files() -> tuple[str, ...]:
+    """The files handbench writes into a model folder, ``estimator.json`` first (what
+    ``train --overwrite`` moves into place, last, and what a benchmark clears)."""
+    from handbench.estimators.base import MODEL_FILE
+    from handbench.estimators.baselines import MeanPose
+    from handbench.estimators.training import CHECKPOINT_FILE, LOG_FILE
+
+    return (MODEL_FILE, TorchEstimator.WEIGHTS_FILE, MeanPose.ARRAY_FILE, CHECKPOINT_FILE,
+            LOG_FILE)  # fmt: skip
+
+
 def estimators() -> list[EstimatorEntry]:
     """Every registered estimator: the built-ins, then plug-ins (a plug-in cannot shadow a
     built-in name). Imports none of them."""
