@@ -62,7 +62,7 @@ import numpy as np
 from handbench import __version__
 from handbench.core.atomic import exchange_paths, write_error
 from handbench.core.camera import Intrinsics
-from handbench.datasets.base import CorpusSpec, FrameRecord
+from handbench.core.records import CorpusSpec, FrameRecord
 from handbench.errors import HandbenchError, InputFormatError, quote
 from handbench.preprocess.crop import (
     CENTER_SOURCES,

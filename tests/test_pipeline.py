@@ -23,8 +23,8 @@ import pytest
 from handbench import pipeline
 from handbench.core.camera import CAMERAS, xyz_to_uvd
 from handbench.core.joints import get_layout
+from handbench.core.records import CorpusSpec, FrameRecord
 from handbench.datasets import read_png
-from handbench.datasets.base import CorpusSpec, FrameRecord
 from handbench.errors import HandbenchError, InputFormatError
 from handbench.pipeline import (
     PrepareConfig,

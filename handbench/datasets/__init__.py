@@ -3,7 +3,7 @@
 Built-in corpora: ``nyu``, ``bighand``, ``fhad``, ``hands2017``, ``icvl``, ``msra`` (one each,
 holding its facts as a :class:`CorpusSpec`, its reader and its ``prepare_<corpus>``). Plug-ins
 add more through the entry-point group ``handbench.datasets``
-(:data:`~handbench.datasets.base.ENTRY_POINT_GROUP`); each entry point names a
+(:data:`~handbench.core.records.ENTRY_POINT_GROUP`); each entry point names a
 :class:`CorpusSpec` (or a function returning one), e.g. in the
 plug-in's ``pyproject.toml``::
 
@@ -28,8 +28,8 @@ import inspect
 import warnings
 from pathlib import Path
 
+from handbench.core.records import ENTRY_POINT_GROUP, CorpusSpec, FrameRecord
 from handbench.datasets._text import read_png, skipped
-from handbench.datasets.base import ENTRY_POINT_GROUP, CorpusSpec, FrameRecord
 from handbench.errors import HandbenchError
 
 __all__ = [

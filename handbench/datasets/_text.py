@@ -26,7 +26,7 @@ import numpy as np
 
 from handbench.core.atomic import NotRegularFile, open_regular, read_regular
 from handbench.core.camera import MAX_ABS_COORDINATE
-from handbench.datasets.base import FrameRecord
+from handbench.core.records import FrameRecord
 from handbench.errors import HandbenchError, InputFormatError, quote
 
 ON_ERROR_CHOICES = ("raise", "skip")

@@ -40,6 +40,7 @@ import numpy as np
 
 from handbench.core.camera import CAMERAS
 from handbench.core.joints import BIGHAND21
+from handbench.core.records import CorpusSpec, FrameRecord
 from handbench.datasets import corpus_prepare
 from handbench.datasets._text import (
     check_on_error,
@@ -51,7 +52,6 @@ from handbench.datasets._text import (
     skipped,
     subject_number,
 )
-from handbench.datasets.base import CorpusSpec, FrameRecord
 from handbench.errors import HandbenchError
 
 NAME = "fhad"

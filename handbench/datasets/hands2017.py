@@ -42,6 +42,7 @@ import numpy as np
 
 from handbench.core.camera import CAMERAS
 from handbench.core.joints import BIGHAND21
+from handbench.core.records import CorpusSpec, FrameRecord
 from handbench.datasets import corpus_prepare
 from handbench.datasets._text import (
     check_on_error,
@@ -52,7 +53,6 @@ from handbench.datasets._text import (
     read_name_column,
     skipped,
 )
-from handbench.datasets.base import CorpusSpec, FrameRecord
 from handbench.errors import HandbenchError, InputFormatError
 
 NAME = "hands2017"

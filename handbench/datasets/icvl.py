@@ -40,6 +40,7 @@ import numpy as np
 
 from handbench.core.camera import CAMERAS, uvd_to_xyz
 from handbench.core.joints import ICVL16
+from handbench.core.records import CorpusSpec, FrameRecord
 from handbench.datasets import corpus_prepare
 from handbench.datasets._text import (
     check_on_error,
@@ -48,7 +49,6 @@ from handbench.datasets._text import (
     read_png,
     skipped,
 )
-from handbench.datasets.base import CorpusSpec, FrameRecord
 from handbench.errors import HandbenchError, InputFormatError
 
 NAME = "icvl"

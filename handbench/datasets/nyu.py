@@ -30,6 +30,7 @@ import numpy as np
 from handbench.core.atomic import NotRegularFile, open_regular
 from handbench.core.camera import CAMERAS, MAX_ABS_COORDINATE, native_to_canonical
 from handbench.core.joints import NYU14, NYU36
+from handbench.core.records import CorpusSpec, FrameRecord
 from handbench.datasets import corpus_prepare
 from handbench.datasets._text import (
     check_on_error,
@@ -37,7 +38,6 @@ from handbench.datasets._text import (
     read_png,
     skipped,
 )
-from handbench.datasets.base import CorpusSpec, FrameRecord
 from handbench.errors import HandbenchError, InputFormatError
 
 NAME = "nyu"

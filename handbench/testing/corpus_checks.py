@@ -38,8 +38,8 @@ from pathlib import Path
 import numpy as np
 
 from handbench.core.camera import uvd_to_xyz, xyz_to_uvd
+from handbench.core.records import CorpusSpec, FrameRecord
 from handbench.datasets import get_corpus, prepare_splits
-from handbench.datasets.base import CorpusSpec, FrameRecord
 from handbench.errors import HandbenchError
 
 #: The median joint-to-surface distance a split may show, as a fraction of the cube edge

@@ -1,0 +1,101 @@
+"""The package's layers hold: a module imports, at module level, only from its own layer or
+below (function-level imports are left for optional heavy dependencies and late binding).
+
+Layers, lowest first (docs/architecture.md when it lands; issue 16): core, preprocess, storage
+(with the prepare pipeline), datasets, then the users of corpora and stores (estimators,
+evaluation, submission, the synthetic writers, handbench.torch, recipes), then what drives them
+(testing, benchmark, demo), then the command line.
+"""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+import pytest
+
+PACKAGE = Path(__file__).resolve().parents[1] / "handbench"
+LAYERS = [
+    ("handbench.core", "handbench.errors", "handbench.paths"),
+    ("handbench.preprocess",),
+    ("handbench.storage", "handbench.pipeline"),
+    ("handbench.datasets",),
+    ("handbench.estimators", "handbench.evaluation", "handbench.submission", "handbench.synth",
+     "handbench.torch", "handbench.recipes"),
+    ("handbench.testing", "handbench.benchmark", "handbench.demo"),
+    ("handbench.cli", "handbench.__main__"),
+]  # fmt: skip
+
+
+def layer_of(module: str) -> int | None:
+    for k, prefixes in enumerate(LAYERS):
+        if any(module == p or module.startswith(p + ".") for p in prefixes):
+            return k
+    return None
+
+
+def module_name(path: Path) -> str:
+    rel = path.relative_to(PACKAGE.parent).with_suffix("")
+    parts = list(rel.parts)
+    return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+
+
+MODULES = sorted(PACKAGE.rglob("*.py"))
+NAMES = {module_name(p) for p in MODULES}
+
+
+def top_level_imports(path: Path) -> list[tuple[int, str]]:
+    """(line, imported module) of the imports in the module body (not inside functions);
+    ``from handbench.evaluation import metrics`` imports the submodule ``metrics``."""
+    tree = ast.parse(path.read_text(encoding="utf-8"))
+    found = []
+    for node in tree.body:
+        if isinstance(node, ast.Import):
+            found += [(node.lineno, a.name) for a in node.names]
+        elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+            subs = [f"{node.module}.{a.name}" for a in node.names]
+            found += [(node.lineno, m) for m in subs if m in NAMES]
+            if any(m not in NAMES for m in subs):
+                found.append((node.lineno, node.module))
+    return [(n, m) for n, m in found if m.startswith("handbench")]
+
+
+def test_every_module_has_a_layer():
+    lost = [module_name(p) for p in MODULES if layer_of(module_name(p)) is None]
+    assert lost in ([], ["handbench"]), lost
+
+
+@pytest.mark.parametrize("path", MODULES, ids=lambda p: module_name(p))
+def test_no_upward_import(path):
+    me = module_name(path)
+    mine = layer_of(me)
+    if mine is None:
+        return  # the package root: its version
+    upward = [
+        f"{path.name}:{line} imports {mod} (layer {layer_of(mod)} > {mine})"
+        for line, mod in top_level_imports(path)
+        if layer_of(mod) is not None and layer_of(mod) > mine
+    ]
+    assert not upward, upward
+
+
+def test_no_cycle_between_modules():
+    names = {module_name(p): p for p in MODULES}
+    graph = {
+        me: {m for _, m in top_level_imports(p) if m in names and m != me}
+        for me, p in names.items()
+    }
+    state: dict[str, int] = {}
+
+    def visit(node, stack):
+        state[node] = 1
+        for nxt in graph[node]:
+            if state.get(nxt) == 1:
+                raise AssertionError(" -> ".join([*stack, node, nxt]))
+            if nxt not in state:
+                visit(nxt, [*stack, node])
+        state[node] = 2
+
+    for node in graph:
+        if node not in state:
+            visit(node, [])
