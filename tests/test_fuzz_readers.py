@@ -494,3 +494,13 @@ def test_png_is_decoded_from_its_bytes_when_opencv_cannot_open_the_path(
 
 
 del io, math
+
+
+def test_a_lone_byte_order_mark_prefix_is_not_text(scratch):
+    """Found by the fuzz test above (seed 4): b"\\xef" alone read as an empty file through the
+    utf-8-sig stream decoder; it is not UTF-8 text."""
+    path = write(scratch, "lone.txt", b"\xef")
+    with pytest.raises(InputFormatError, match="not a text file"):
+        list(_text.read_name_column(path))
+    bom = write(scratch, "bom.txt", b"\xef\xbb\xbfimage_D00000001.png\t3\n")
+    assert list(_text.read_name_column(bom)) == [(1, "image_D00000001.png", ["3"])]

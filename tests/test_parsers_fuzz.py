@@ -258,3 +258,18 @@ def test_submission_reader_arbitrary_bytes(workdir, data):
     path.write_bytes(data)
     with pytest.raises(HandbenchError):
         hands2017.check_submission(path, frames=1)
+
+
+@pytest.mark.parametrize(
+    "frame_id, dataset",
+    [("\\", "hands2017"), ("a\\b.png", "nyu"), ("./x.png", "nyu")],
+)  # fmt: skip
+def test_an_id_that_would_read_back_otherwise_is_refused(tmp_path, frame_id, dataset):
+    """Found by the round-trip property above: the reader normalises ids, so the writer must
+    refuse ids it would change (a backslash, a leading ./)."""
+    layout = "bighand21" if dataset == "hands2017" else "nyu36"
+    joints = np.zeros((1, 21 if dataset == "hands2017" else 36, 3)) + 100.0
+    with pytest.raises(HandbenchError, match="reads back as"):
+        formats.write_predictions(tmp_path / "p.txt", [frame_id], joints, dataset=dataset,
+                                  layout=layout)  # fmt: skip
+    assert not (tmp_path / "p.txt").exists()

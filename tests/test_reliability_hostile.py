@@ -143,8 +143,10 @@ def test_backslash_ids_in_handbench_files_are_normalised_as_in_hands2017_files(t
     from handbench.evaluation.formats import read_joints, write_predictions
 
     path = tmp_path / "p.txt"
-    write_predictions(path, ["training\\images\\a.png"], [[[1.0, 2.0, 300.0]] * 21],
+    write_predictions(path, ["training/images/a.png"], [[[1.0, 2.0, 300.0]] * 21],
                       dataset="hands2017", layout="bighand21")  # fmt: skip
+    # Another tool's file, written with Windows separators:
+    path.write_text(path.read_text().replace("training/images/a.png", "training\\images\\a.png"))
     assert read_joints(path).frame_ids.tolist() == ["training/images/a.png"]
 
 

@@ -12,6 +12,7 @@ lines are collected instead, so the reader can record the frame as skipped with 
 
 from __future__ import annotations
 
+import codecs
 import io
 import os
 import re
@@ -140,12 +141,17 @@ def split_name(line: str) -> tuple[str, str]:
 
 def _read_lines(path: Path) -> list[str]:
     try:
-        # utf-8-sig: a byte-order mark (Windows editors write one) is not part of the first name.
-        with open(open_regular(path), encoding="utf-8-sig", errors="strict", newline=None) as fh:
-            # Universal newlines turn \r\n and \r into \n; split on that only, not as
-            # str.splitlines does also on \f, \v, \x1c-\x1e, \x85 and \u2028: line numbers
-            # in messages must be the ones an editor shows.
-            return fh.read().split("\n")
+        with open(open_regular(path), "rb") as fh:
+            data = fh.read()
+        # A byte-order mark (Windows editors write one) is not part of the first name. Not the
+        # utf-8-sig stream decoder: it silently drops a lone b"\xef" at the end of a file.
+        if data.startswith(codecs.BOM_UTF8):
+            data = data[len(codecs.BOM_UTF8) :]
+        text = data.decode("utf-8", errors="strict")
+        # \r\n and \r end lines as \n does (universal newlines); nothing else does, unlike
+        # str.splitlines (\f, \v, \x1c-\x1e, \x85, \u2028): line numbers in messages must be
+        # the ones an editor shows.
+        return text.replace("\r\n", "\n").replace("\r", "\n").split("\n")
     except UnicodeDecodeError as exc:
         msg = f"not a text file ({exc.reason}); expected one frame per line"
         raise InputFormatError(path, msg) from None

@@ -883,7 +883,9 @@ def write_predictions(path, frame_ids, joints_mm, *, dataset: str, layout: str, 
     Args:
         path: output file.
         frame_ids: (F,) handbench frame ids: unique, printable (no TAB, newline or control
-            characters; spaces inside are fine), no surrounding spaces or leading ``#``.
+            characters; spaces inside are fine), no surrounding spaces or leading ``#``, and
+            as :func:`normalize_frame_id` leaves them (``/``, no leading ``./``), so that they
+            read back unchanged.
         joints_mm: (F, J, 3) canonical camera mm (x right, y down, z forward), finite.
         dataset: the dataset name (``nyu`` ...).
         layout: the joint layout name of ``joints_mm`` (``nyu36`` ...); J must match it.
@@ -914,6 +916,12 @@ def write_predictions(path, frame_ids, joints_mm, *, dataset: str, layout: str, 
                 f"frame id {quote(frame_id)} cannot be written: ids must be non-empty and "
                 "printable (no TAB, newline or control characters), without surrounding spaces "
                 "or a leading '#'"
+            )
+        if normalize_frame_id(frame_id) != frame_id:
+            # Read back (read_predictions), it would become another id: write the readers' ids.
+            raise HandbenchError(
+                f"frame id {quote(frame_id)} cannot be written: it reads back as "
+                f"{quote(normalize_frame_id(frame_id))} (frame ids use / and no leading ./)"
             )
         if frame_id in seen:
             raise HandbenchError(f"frame id {quote(frame_id)} appears twice")
