@@ -7,7 +7,7 @@ from pathlib import Path
 
 import click
 
-from handbench.evaluation.tables import TABLE_STYLES
+from handbench.cli.options import table_option
 
 
 @click.command("demo")
@@ -36,15 +36,7 @@ from handbench.evaluation.tables import TABLE_STYLES
     is_flag=True,
     help="Replace the results of an earlier run with other sizes or seed in --out.",
 )
-@click.option(
-    "--table",
-    "table_style",
-    type=click.Choice(TABLE_STYLES),
-    default="text",
-    show_default=True,
-    help="The printed table: text, or markdown / latex (every method's evaluation with "
-    "per-joint errors, to paste into a paper).",
-)
+@table_option
 @click.option("-q", "--quiet", is_flag=True, help="No progress bars or stage headers.")
 def demo(out, seed, quick, threads, overwrite, table_style, quiet):
     """Run the whole toolkit on synthetic data in the HANDS2017 layout, on this CPU.

@@ -6,8 +6,8 @@ from pathlib import Path
 
 import click
 
+from handbench.cli.options import table_option
 from handbench.evaluation.formats import FORMATS
-from handbench.evaluation.tables import TABLE_STYLES
 
 
 def _split_list(values) -> list[str] | None:
@@ -93,15 +93,7 @@ def _split_list(values) -> list[str] | None:
     is_flag=True,
     help="Print one JSON object (a list for several --pred) instead of the table.",
 )
-@click.option(
-    "--table",
-    "table_style",
-    type=click.Choice(TABLE_STYLES),
-    default="text",
-    show_default=True,
-    help="The table's form: text, or markdown / latex to paste into a paper (those add the "
-    "per-joint errors).",
-)
+@table_option
 @click.option(
     "--within",
     "within_mm",

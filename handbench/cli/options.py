@@ -1,10 +1,13 @@
-"""The one ``KEY=VALUE`` parser of the command line (``train --set``, ``benchmark --set``,
-``prepare -O``): the same text means the same value everywhere."""
+"""Options several commands share: the one ``KEY=VALUE`` parser (``train --set``,
+``benchmark --set``, ``prepare -O``: the same text means the same value everywhere) and the
+``--table`` choice of ``evaluate`` and ``demo``."""
 
 from __future__ import annotations
 
 import json
 import re
+
+import click
 
 from handbench.errors import HandbenchError
 from handbench.estimators.base import tuplify
@@ -66,3 +69,18 @@ def parse_pairs(pairs, flag: str) -> dict:
             raise HandbenchError(f"{flag} expects KEY=VALUE, got {pair!r}")
         out[key] = parse_value(value)
     return out
+
+
+def table_option(func):
+    """``--table text|markdown|latex`` (``table_style``) of the commands that print results."""
+    from handbench.evaluation.tables import TABLE_STYLES
+
+    return click.option(
+        "--table",
+        "table_style",
+        type=click.Choice(TABLE_STYLES),
+        default="text",
+        show_default=True,
+        help="The printed table: text, or markdown / latex to paste into a paper (those add "
+        "every method's per-joint errors).",
+    )(func)
