@@ -518,3 +518,17 @@ def test_a_uvd_file_cannot_leave_out_a_frame_without_a_centre(tmp_path, capsys):
     line = one_error_line(err)
     assert "1 skipped frames have no reference centre (first: test/depth_1_0000002.png)" in line
     assert line.endswith("write --format xyz, which leaves them out")
+
+
+@pytest.mark.timeout(30)
+def test_a_fifo_as_ground_truth_is_refused_not_waited_on(tmp_path, capsys):
+    """Found in the last read of this change: with no --dataset, evaluate opened --gt with a
+    plain open() to read its format, which waits forever on a FIFO."""
+    import os
+
+    pred = tmp_path / "pred.txt"
+    pred.write_text(result_text(value="100.0"))
+    fifo = tmp_path / "gt.fifo"
+    os.mkfifo(fifo)
+    code, _, err = cli(capsys, "evaluate", "--pred", pred, "--gt", fifo)
+    assert code == 2 and "is a FIFO, not a regular file" in one_error_line(err)

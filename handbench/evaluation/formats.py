@@ -407,6 +407,17 @@ def read_bytes(path) -> bytes:
     return data
 
 
+def read_head(path, size: int = 1 << 16) -> bytes:
+    """The first ``size`` bytes of ``path`` (enough to tell its format and read its header),
+    opened without blocking: a FIFO or device is refused, not waited on.
+
+    Raises:
+        OSError: as :func:`handbench.core.atomic.open_regular` (``NotRegularFile`` included).
+    """
+    with open(open_regular(path), "rb") as fh:
+        return fh.read(size)
+
+
 def detect_format(path, data: bytes | None = None) -> str:
     """Guess the format of ``path`` from its suffix and first data line.
 

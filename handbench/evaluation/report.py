@@ -27,6 +27,7 @@ from handbench.evaluation.formats import (
     infer_layout,
     load_ground_truth,
     read_bytes,
+    read_head,
     read_header,
     read_joints,
     read_subjects,
@@ -244,11 +245,15 @@ class _Scorer:
 
 
 def _recorded_store(pred) -> Path | None:
-    """The existing store a handbench prediction file records it was made for, or None."""
-    data = read_bytes(pred)
-    if detect_format(pred, data) != "handbench":
+    """The existing store a handbench prediction file records it was made for, or None (the
+    file's first bytes only: reading the predictions names any problem with the file)."""
+    try:
+        head = read_head(pred)
+    except OSError:
         return None
-    store = header_store(read_header(pred, data))
+    if not head.strip() or detect_format(pred, head) != "handbench":
+        return None
+    store = header_store(read_header(pred, head))
     return store if store is not None and store.exists() else None
 
 
@@ -260,8 +265,7 @@ def _names_dataset(gt) -> bool:
     if not isinstance(gt, (str, Path)) or Path(gt).is_dir() or Path(gt).suffix == ".zarr":
         return True
     try:
-        with open(gt, "rb") as fh:
-            head = fh.read(1 << 16)  # the first lines tell the format
+        head = read_head(gt)  # the first lines tell the format; a FIFO is refused, not waited on
     except OSError:
         return False  # reading it again names the problem
     return bool(head.strip()) and detect_format(gt, head) in ("handbench", "hands2017")
