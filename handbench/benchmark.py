@@ -1593,7 +1593,7 @@ def run_folds(
         A :class:`FoldsResult`.
     """
     from handbench.datasets import fold_stores, get_corpus
-    from handbench.estimators.data import ConcatPointSet
+    from handbench.estimators.data import ConcatPointSet, open_training_data
     from handbench.storage import open_prepared
 
     say = log or (_stderr if progress else _quiet)
@@ -1608,7 +1608,7 @@ def run_folds(
     tests = []
     for k in chosen:
         train_paths, test_path = plan[k]
-        train = ConcatPointSet([open_prepared(p) for p in train_paths])
+        train = open_training_data(train_paths)
         test = open_prepared(test_path)
         say(f"fold {k}: train on {len(train)} frames of {len(train_paths)} stores, test on {k}")
         results[k] = run_benchmark(

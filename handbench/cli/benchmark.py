@@ -195,8 +195,10 @@ def benchmark(
         raise HandbenchError("--angles goes with --folds (the pooled leave-one-out score)")
     if not train_paths or test_path is None:
         raise HandbenchError("name the stores: --train STORE --test STORE (or --folds all)")
+    from handbench.estimators.data import open_training_data
+
     result = run_benchmark(
-        name, _training_data(train_paths), test_path, out=out, model_dir=model_dir, label=label,
+        name, open_training_data(train_paths), test_path, out=out, model_dir=model_dir, label=label,
         progress=not quiet, **common,
     )  # fmt: skip
     click.echo(summary_line(result))
@@ -210,30 +212,14 @@ def benchmark(
     click.echo(f"report: {result.out / 'report.md'}")
 
 
-def _training_data(paths):
-    """One store path, or several opened stores seen as one."""
-    if len(paths) == 1:
-        return paths[0]
-    from handbench.estimators.data import ConcatPointSet
-    from handbench.storage import open_prepared
-
-    missing = [str(p) for p in paths if not Path(p).expanduser().exists()]
-    if missing:
-        raise HandbenchError(f"--train {missing[0]}: no such prepared store")
-    return ConcatPointSet([open_prepared(Path(p).expanduser()) for p in paths])
-
-
 def _run_folds(name, folds, dataset, train_paths, test_path, model_dir, label, out, quiet, common):
     from handbench.benchmark import folds_markdown, run_folds
-    from handbench.datasets import corpora
+    from handbench.datasets import fold_corpus
 
     if train_paths or test_path is not None or model_dir is not None:
         raise HandbenchError("--folds picks the stores of each fold: drop --train, --test and "
                              "--model-dir")  # fmt: skip
-    with_folds = [n for n, spec in corpora().items() if spec.folds]
-    dataset = dataset or (with_folds[0] if len(with_folds) == 1 else None)
-    if dataset is None:
-        raise HandbenchError(f"name the corpus: --dataset {'|'.join(with_folds)}")
+    dataset = fold_corpus(dataset)
     chosen = None if folds == "all" else [f.strip() for f in folds.split(",") if f.strip()]
     result = run_folds(name, dataset, chosen, out=out, label=label, progress=not quiet,
                        **common)  # fmt: skip

@@ -21,6 +21,7 @@ import click
 from handbench.cli.options import parse_pairs
 from handbench.errors import HandbenchError
 from handbench.estimators import model_files
+from handbench.estimators.data import open_training_data
 from handbench.recipes import load_recipe, store_path
 
 #: Datasets whose community results format is uvd (``--format uvd``).
@@ -38,29 +39,6 @@ threads_option = click.option(
 def parse_sets(pairs) -> dict:
     """``--set KEY=VALUE`` pairs as estimator parameters (see :mod:`handbench.cli.options`)."""
     return parse_pairs(pairs, "--set")
-
-
-def _open_store(path):
-    """A prepared store; several paths (a tuple): their stores seen as one."""
-    from handbench.storage import open_prepared
-
-    if isinstance(path, tuple):
-        from handbench.estimators.data import ConcatPointSet
-
-        return ConcatPointSet([open_prepared(p) for p in path])
-    return open_prepared(path)
-
-
-def _fold_corpus(dataset: str | None) -> str:
-    """The corpus whose folds ``--fold`` names: ``dataset``, or the one corpus with folds."""
-    from handbench.datasets import corpora
-
-    if dataset is not None:
-        return dataset
-    with_folds = [n for n, spec in corpora().items() if spec.folds]
-    if len(with_folds) != 1:
-        raise HandbenchError(f"name the corpus: --dataset {'|'.join(with_folds)}")
-    return with_folds[0]
 
 
 def _check_model_dir(out: Path, *, resume: bool, overwrite: bool) -> None:
@@ -196,7 +174,7 @@ def train(
       handbench train --recipe recipes/nyu_regression.toml --out models/nyu-reg
       handbench train --fold P3 --estimator respel --preset tiny --out models/msra-P3
     """
-    from handbench.datasets import fold_stores
+    from handbench.datasets import fold_corpus, fold_stores
     from handbench.estimators import make_estimator
     from handbench.estimators.base import set_torch_threads
 
@@ -221,7 +199,7 @@ def train(
     if fold is not None:
         if data_paths:
             raise HandbenchError("--fold picks the training stores: drop --data")
-        data_paths = tuple(fold_stores(_fold_corpus(dataset), fold)[0])
+        data_paths = tuple(fold_stores(fold_corpus(dataset), fold)[0])
     if not data_paths:
         raise HandbenchError("name the training store with --data STORE (or give --recipe)")
     data_path = data_paths[0] if len(data_paths) == 1 else data_paths
@@ -254,13 +232,13 @@ def _train(est, name, preset, joints, data_path, val_path, recipe, out, resume, 
     from handbench.estimators.data import training_view
 
     _check_model_dir(out, resume=resume, overwrite=overwrite)
-    store = _open_store(data_path)
+    store = open_training_data(data_path)
     if not getattr(store, "has_joints", True):
         raise HandbenchError(f"{data_path}: the store has no ground truth (a test split?)")
     train_set = training_view(store, joints=joints)
     val_set = None
     if val_path is not None:
-        val_store = _open_store(val_path)
+        val_store = open_training_data(val_path)
         if not getattr(val_store, "has_joints", True):
             raise HandbenchError(f"{val_path}: the validation store has no ground truth")
         val_set = training_view(val_store, joints=joints)
@@ -422,7 +400,7 @@ def _predict(est, data_path, out, fmt, points, batch_size, seed, quiet):
 
     from handbench.estimators.data import predict_store
 
-    store = _open_store(data_path)
+    store = open_training_data(data_path)
     layout = check_layouts(getattr(est, "layout_", None), store)
     if fmt == "uvd" and store.dataset not in UVD_DATASETS:
         raise HandbenchError(

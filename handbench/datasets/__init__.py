@@ -40,6 +40,7 @@ __all__ = [
     "corpora",
     "corpus_names",
     "corpus_prepare",
+    "fold_corpus",
     "fold_stores",
     "get_corpus",
     "prepare_corpus",
@@ -137,6 +138,20 @@ def corpora() -> dict[str, CorpusSpec]:
 def prepare_splits(spec: CorpusSpec) -> tuple[str, ...]:
     """The splits ``split="all"`` prepares: every split of the corpus but a reader-level ``all``."""
     return tuple(s for s in spec.splits if s != "all")
+
+
+def fold_corpus(name: str | None = None) -> str:
+    """The corpus a fold belongs to: ``name``, or else the one corpus with folds (MSRA).
+
+    Raises:
+        HandbenchError: no name and not exactly one corpus with folds.
+    """
+    if name is not None:
+        return name
+    with_folds = [n for n, spec in corpora().items() if spec.folds]
+    if len(with_folds) != 1:
+        raise HandbenchError(f"name the corpus: --dataset {'|'.join(with_folds)}")
+    return with_folds[0]
 
 
 def fold_stores(spec, fold: str, stores=None) -> tuple[list[Path], Path]:

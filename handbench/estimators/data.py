@@ -24,6 +24,7 @@ the number of DDP ranks, and a resumed run the same as an uninterrupted one.
 from __future__ import annotations
 
 import math
+import os
 import sys
 from collections import OrderedDict
 from collections.abc import Callable, Iterator
@@ -573,6 +574,25 @@ def training_view(data, *, joints: str = "eval"):
     if layout == getattr(data, "layout", None):
         return view
     return JointSubset(view, layout)
+
+
+def open_training_data(paths):
+    """The store at a path, or the stores at several paths seen as one (:class:`ConcatPointSet`).
+
+    Args:
+        paths: a path, or a sequence of them.
+
+    Raises:
+        HandbenchError: a path that is not a prepared store (named).
+    """
+    from handbench.storage import open_prepared
+
+    if isinstance(paths, (str, os.PathLike)):
+        return open_prepared(paths)
+    paths = list(paths)
+    if len(paths) == 1:
+        return open_prepared(paths[0])
+    return ConcatPointSet([open_prepared(p) for p in paths])
 
 
 class ConcatPointSet:
