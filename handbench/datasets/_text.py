@@ -530,6 +530,25 @@ def missing_tree_error(
     )
 
 
+def subdirs(parent: Path, pattern: re.Pattern | None = None) -> list[str]:
+    """The names of ``parent``'s subfolders (matching ``pattern``), natural order; ``[]`` when
+    ``parent`` is not a folder."""
+    if not Path(parent).is_dir():
+        return []
+    with os.scandir(parent) as it:
+        names = [e.name for e in it if e.is_dir() and (pattern is None or pattern.match(e.name))]
+    return sorted(names, key=natural_key)
+
+
+def file_names(folder: Path, pattern: re.Pattern) -> set[str]:
+    """The names in ``folder`` that match ``pattern`` (image files); empty when ``folder`` is not
+    a folder."""
+    if not Path(folder).is_dir():
+        return set()
+    with os.scandir(folder) as it:
+        return {e.name for e in it if pattern.match(e.name)}
+
+
 def natural_key(text: str) -> tuple:
     """Sort key that orders embedded numbers numerically (``"1 75" < "76 150" < "ego"``)."""
     return tuple(

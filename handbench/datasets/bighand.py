@@ -46,6 +46,7 @@ from handbench.core.records import CorpusSpec, FrameRecord
 from handbench.datasets import corpus_prepare
 from handbench.datasets._text import (
     check_on_error,
+    file_names,
     load_depth_uint16,
     missing_tree_error,
     natural_key,
@@ -53,6 +54,7 @@ from handbench.datasets._text import (
     one_record_per_frame,
     read_annotation,
     skipped,
+    subdirs,
     subject_number,
 )
 from handbench.errors import HandbenchError, InputFormatError
@@ -119,21 +121,11 @@ def load_depth(path: Path, rows: int | None = None) -> np.ndarray:
 
 
 def _list_images(folder: Path) -> set[str]:
-    if not folder.is_dir():
-        return set()
-    with os.scandir(folder) as it:
-        return {e.name for e in it if _IMAGE_RE.match(e.name)}
-
-
-def _dir_names(parent: Path) -> list[str]:
-    if not parent.is_dir():
-        return []
-    with os.scandir(parent) as it:
-        return [e.name for e in it if e.is_dir()]
+    return file_names(folder, _IMAGE_RE)
 
 
 def _subject_dirs(parent: Path) -> list[str]:
-    return sorted((n for n in _dir_names(parent) if _SUBJECT_RE.match(n)), key=natural_key)
+    return subdirs(parent, _SUBJECT_RE)
 
 
 def _shown(names) -> str:
@@ -180,7 +172,7 @@ def discover(root: Path, annotation_dir: str = ANNOTATION_DIR) -> list[tuple[str
     for subj in _subject_dirs(ann_root):
         with os.scandir(ann_root / subj) as it:
             files = [Path(e.path) for e in it if _is_annotation_file(e)]
-        folders = _dir_names(root / subj)
+        folders = subdirs(root / subj)
         by_folder: dict[str, Path] = {}
         for p in sorted(files, key=lambda p: natural_key(p.name)):
             folder = annotation_folder(p.stem, folders)

@@ -30,7 +30,6 @@ recorded as the bare number (``"1"`` for ``Subject_1``).
 
 from __future__ import annotations
 
-import os
 import re
 import warnings
 from collections.abc import Iterator
@@ -44,12 +43,14 @@ from handbench.core.records import CorpusSpec, FrameRecord
 from handbench.datasets import corpus_prepare
 from handbench.datasets._text import (
     check_on_error,
+    file_names,
     load_depth_uint16,
     missing_tree_error,
     natural_key,
     normalise_subjects,
     read_annotation,
     skipped,
+    subdirs,
     subject_number,
 )
 from handbench.errors import HandbenchError
@@ -117,12 +118,6 @@ def load_depth(path: Path, rows: int | None = None) -> np.ndarray:
     return load_depth_uint16(path, height=CAMERA.height, width=CAMERA.width, rows=rows)
 
 
-def _dirs(parent: Path) -> list[str]:
-    if not parent.is_dir():
-        return []
-    return sorted((e.name for e in os.scandir(parent) if e.is_dir()), key=natural_key)
-
-
 def annotation_dir(root: Path) -> str:
     """The annotation folder of ``root``: the first of :data:`ANNOTATION_DIRS` that exists.
 
@@ -142,11 +137,11 @@ def sequences(root: Path, ann_dir: str) -> list[str]:
     """Every annotated sequence ``Subject_<s>/<action>/<seq>`` below ``ann_dir``, natural order."""
     ann_root = Path(root) / ann_dir
     found = []
-    for subj in _dirs(ann_root):
+    for subj in subdirs(ann_root):
         if not _SUBJECT_RE.match(subj):
             continue
-        for action in _dirs(ann_root / subj):
-            for seq in _dirs(ann_root / subj / action):
+        for action in subdirs(ann_root / subj):
+            for seq in subdirs(ann_root / subj / action):
                 if (ann_root / subj / action / seq / SKELETON_FILE).is_file():
                     found.append(f"{subj}/{action}/{seq}")
     return found
@@ -157,7 +152,7 @@ def _check_tree(root: Path, ann_dir: str) -> list[str]:
     missing = []
     if not seqs:
         missing.append(f"{' or '.join(ANNOTATION_DIRS)}/Subject_<s>/<action>/<seq>/{SKELETON_FILE}")
-    if not any(_SUBJECT_RE.match(d) for d in _dirs(root / VIDEO_DIR)):
+    if not any(_SUBJECT_RE.match(d) for d in subdirs(root / VIDEO_DIR)):
         missing.append(f"{VIDEO_DIR}/Subject_<s>/<action>/<seq>/{DEPTH_DIR}/depth_*.png")
     if missing:
         raise missing_tree_error("FHAD", root, missing, HOMEPAGE, NAME)
@@ -181,10 +176,7 @@ def split_subjects(split: str, subjects, train_subjects=TRAIN_SUBJECTS) -> set[s
 
 
 def _depth_indices(folder: Path) -> set[int]:
-    if not folder.is_dir():
-        return set()
-    with os.scandir(folder) as it:
-        return {int(m.group(1)) for e in it if (m := _DEPTH_RE.match(e.name))}
+    return {int(_DEPTH_RE.match(n).group(1)) for n in file_names(folder, _DEPTH_RE)}
 
 
 def read(

@@ -46,6 +46,7 @@ from handbench.core.records import CorpusSpec, FrameRecord
 from handbench.datasets import corpus_prepare
 from handbench.datasets._text import (
     check_on_error,
+    file_names,
     load_depth_uint16,
     missing_tree_error,
     one_record_per_frame,
@@ -174,11 +175,6 @@ def _base_name(name: str) -> str:
     return name.replace("\\", "/").rsplit("/", 1)[-1]
 
 
-def _list_images(folder: Path) -> set[str]:
-    with os.scandir(folder) as it:
-        return {e.name for e in it if _IMAGE_RE.match(e.name)}
-
-
 def _shown(names) -> str:
     names = sorted(names)
     return ", ".join(names[:3]) + (f" and {len(names) - 3} more" if len(names) > 3 else "")
@@ -190,7 +186,7 @@ def _check_tree(root: Path, split: str) -> None:
     missing = []
     if not split_path(root, listing).is_file():
         missing.append(listing)
-    if not images.is_dir() or not _list_images(images):
+    if not images.is_dir() or not file_names(images, _IMAGE_RE):
         missing.append(f"{SPLIT_DIRS[split]}/{IMAGES_DIR}/image_D*.png")
     if missing:
         raise missing_tree_error("HANDS2017", root, missing, HOMEPAGE, NAME)
@@ -288,7 +284,7 @@ def _read_test_annotation(root: Path, test_annotation, on_error: str):
 def _records(root, split, frames, boxes, box_errors, ann, subjects_file, on_error):
     """Records in the listing's line order (``frames``: the training annotation or the boxes)."""
     images_dir = split_dir(root, split) / IMAGES_DIR
-    present = _list_images(images_dir)
+    present = file_names(images_dir, _IMAGE_RE)
     entries = [(ln, _base_name(n) if n else None, i, msg) for ln, n, i, msg in frames.entries()]
     listed = {n for _, n, _, _ in entries if n}
     problems = []

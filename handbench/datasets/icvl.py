@@ -31,7 +31,6 @@ keeps only the originals (about 22k frames), as several methods train.
 
 from __future__ import annotations
 
-import os
 import re
 from collections.abc import Iterator
 from pathlib import Path
@@ -44,6 +43,7 @@ from handbench.core.records import CorpusSpec, FrameRecord
 from handbench.datasets import corpus_prepare
 from handbench.datasets._text import (
     check_on_error,
+    file_names,
     missing_tree_error,
     read_annotation,
     read_png,
@@ -131,13 +131,6 @@ def _check_tree(root: Path, split: str) -> list[Path]:
     return files
 
 
-def _images(folder: Path) -> set[str]:
-    if not folder.is_dir():
-        return set()
-    with os.scandir(folder) as it:
-        return {e.name for e in it if _IMAGE_RE.match(e.name)}
-
-
 def read(
     root: Path, split: str, *, rotated: bool = True, on_error: str = "raise", **options
 ) -> Iterator[FrameRecord]:
@@ -188,7 +181,7 @@ def read(
             path = root / fid
             folder, _, base = rel.rpartition("/")
             if folder not in folders:
-                folders[folder] = _images(root / depth_rel / folder)
+                folders[folder] = file_names(root / depth_rel / folder, _IMAGE_RE)
             reason = f"{where}: {msg}" if msg else None
             if reason is None and base not in folders[folder]:
                 reason = f"{path}: depth image missing (listed in {where})"

@@ -46,10 +46,11 @@ from handbench.core.records import CorpusSpec, FrameRecord
 from handbench.datasets import corpus_prepare
 from handbench.datasets._text import (
     check_on_error,
+    file_names,
     missing_tree_error,
-    natural_key,
     read_annotation,
     skipped,
+    subdirs,
 )
 from handbench.errors import HandbenchError, InputFormatError
 
@@ -149,17 +150,9 @@ def native_to_canonical(xyz: np.ndarray) -> np.ndarray:
     return np.asarray(xyz, dtype=np.float64) * NATIVE_SIGNS
 
 
-def _dirs(parent: Path, pattern=None) -> list[str]:
-    if not parent.is_dir():
-        return []
-    with os.scandir(parent) as it:
-        names = [e.name for e in it if e.is_dir() and (pattern is None or pattern.match(e.name))]
-    return sorted(names, key=natural_key)
-
-
 def _check_tree(root: Path) -> list[str]:
-    subjects = _dirs(root, _SUBJECT_RE)
-    found = (root / s / g / ANNOTATION_FILE for s in subjects for g in _dirs(root / s))
+    subjects = subdirs(root, _SUBJECT_RE)
+    found = (root / s / g / ANNOTATION_FILE for s in subjects for g in subdirs(root / s))
     if not any(p.is_file() for p in found):
         missing = ["P<k>/<gesture>/joint.txt", "P<k>/<gesture>/000000_depth.bin"]
         raise missing_tree_error("MSRA", root, missing, HOMEPAGE, NAME)
@@ -193,7 +186,7 @@ def read(root: Path, split: str, *, on_error: str = "raise", **options) -> Itera
             "one subject with --split P<k>"
         )
     for subject in chosen:
-        for gesture in _dirs(root / subject):
+        for gesture in subdirs(root / subject):
             if (root / subject / gesture / ANNOTATION_FILE).is_file():
                 yield from _gesture_records(root, subject, gesture, on_error)
 
@@ -208,8 +201,7 @@ def _gesture_records(root: Path, subject: str, gesture: str, on_error: str):
     if not count_text.isdigit():
         raise InputFormatError(ann_path, f"expected the frame count, found {count_text!r}", line=1)
     declared = int(count_text)
-    with os.scandir(root / rel) as it:
-        files = {int(m.group(1)) for e in it if (m := _DEPTH_RE.match(e.name))}
+    files = {int(_DEPTH_RE.match(n).group(1)) for n in file_names(root / rel, _DEPTH_RE)}
     # Line k (0-based, after the count) is depth file k: good and bad lines alike.
     rows = table.entries()
     problems = []

@@ -62,6 +62,11 @@ def _fail(check: str, message: str):
     raise CorpusCheckError(f"{check}: {message}")
 
 
+def _evenly(n: int, k: int) -> np.ndarray:
+    """At most ``k`` indices of ``range(n)``, evenly spread, first and last included."""
+    return np.unique(np.linspace(0, n - 1, k).round().astype(int))
+
+
 class _Context:
     """The reads and prepared stores shared by the checks (each done once, on first use)."""
 
@@ -95,7 +100,7 @@ class _Context:
         records = self.records(split)
         if len(records) <= self.max_frames:
             return records
-        keep = np.unique(np.linspace(0, len(records) - 1, self.max_frames).round().astype(int))
+        keep = _evenly(len(records), self.max_frames)
         return [records[i] for i in keep]
 
     def store(self, split: str, workers: int) -> Path:
@@ -250,7 +255,7 @@ def check_joints_on_depth_surface(ctx: _Context) -> None:
         annotated = [r for r in ctx.records(split) if not r.error and r.joints_mm is not None]
         if not annotated:
             continue
-        keep = np.unique(np.linspace(0, len(annotated) - 1, SURFACE_FRAMES).round().astype(int))
+        keep = _evenly(len(annotated), SURFACE_FRAMES)
         medians = [np.median(surface_distances_mm(ctx.spec, annotated[i], tol)) for i in keep]
         looked = True
         if np.median(medians) > tol:
